@@ -1,0 +1,86 @@
+"""Reference trajectories with analytic first and second derivatives (RotorPy's `update(t)` shape).
+
+Positions are NED about home (altitude is −z); yaw in rad. The two paper cases:
+Case 1 step (Sec. IV-A) and Case 2 circle (Sec. IV-B, read as PAPER_NOTES settles it).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass
+class Reference:
+    """Desired position/velocity/acceleration (NED) and yaw with its two derivatives."""
+
+    position: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    acceleration: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    yaw: float = 0.0
+    yaw_rate: float = 0.0
+    yaw_accel: float = 0.0
+
+    def as_array(self) -> np.ndarray:
+        """Packed [pos3, vel3, acc3, yaw, yaw_rate, yaw_accel] for the controller kernel."""
+        return np.concatenate((self.position, self.velocity, self.acceleration,
+                               [self.yaw, self.yaw_rate, self.yaw_accel])).astype(float)
+
+
+class Trajectory(Protocol):
+    """Anything that answers the reference at time t."""
+
+    def at(self, t: float) -> Reference: ...
+
+
+@dataclass(frozen=True)
+class StepReference:
+    """Case 1: steps applied at `t0` from rest at the origin (defaults: x = y = 1 m, altitude 1 m, yaw 1 rad)."""
+
+    x: float = 1.0
+    y: float = 1.0
+    altitude: float = 1.0
+    yaw: float = 1.0
+    t0: float = 0.0
+
+    def at(self, t: float) -> Reference:
+        if t < self.t0:
+            return Reference()
+        return Reference(position=np.array([self.x, self.y, -self.altitude]), yaw=self.yaw)
+
+
+@dataclass(frozen=True)
+class CircleReference:
+    """Case 2: x = r sin(2πt/P), y = r cos(2πt/P), constant altitude and yaw, from t = 0.
+
+    Defaults r = 0.25 m, P = 10 s, altitude 5 m, yaw 0 (PAPER_NOTES "Results").
+    """
+
+    radius: float = 0.25
+    period: float = 10.0
+    altitude: float = 5.0
+    yaw: float = 0.0
+
+    def at(self, t: float) -> Reference:
+        w = 2.0 * math.pi / self.period
+        s, c = math.sin(w * t), math.cos(w * t)
+        r = self.radius
+        return Reference(
+            position=np.array([r * s, r * c, -self.altitude]),
+            velocity=np.array([r * w * c, -r * w * s, 0.0]),
+            acceleration=np.array([-r * w * w * s, -r * w * w * c, 0.0]),
+            yaw=self.yaw,
+        )
+
+
+@dataclass(frozen=True)
+class HoldReference:
+    """Hold a fixed point and yaw (hover, loiter)."""
+
+    position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw: float = 0.0
+
+    def at(self, t: float) -> Reference:
+        return Reference(position=np.array(self.position, dtype=float), yaw=self.yaw)
