@@ -1,0 +1,157 @@
+"""In-process closed loop: plant and ABSMC in one process, no I/O in the loop.
+
+Each control tick k (t_k = k Δt_c): the controller reads the plant's estimate and the
+reference at t_k, and its motor commands are held over the next Δt_c / Δt_p physics steps.
+The MAVLink lockstep link reproduces exactly this sequence, so both give the same flight.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from autopilot.absmc import AbsmcController
+from autopilot.airframe import Airframe, load_airframe
+from autopilot.references import CircleReference, StepReference, Trajectory
+from autopilot.state import euler_from_quaternion
+from gcs_tools.runs.timeseries import EXTRA_COLUMNS, TIMESERIES_COLUMNS
+from sitl.plant import Plant
+
+CASES = ("step", "circle")
+DEFAULT_DURATION_S = {"step": 20.0, "circle": 40.0}
+
+
+@dataclass
+class RunConfig:
+    """What to fly and how; every field has the CLI's default."""
+
+    case: str
+    profile: str = "ideal"
+    gains: str = "default"
+    adapt: bool = True
+    epsilon: float | None = None
+    mass_scale: float = 1.0
+    seed: int = 0
+    duration: float | None = None
+    plant_rate_hz: float = 1000.0
+    control_rate_hz: float = 500.0
+    airframe_path: str | None = None
+
+    def resolved_duration(self) -> float:
+        return DEFAULT_DURATION_S[self.case] if self.duration is None else float(self.duration)
+
+    def physics_steps_per_control(self) -> int:
+        """Physics steps per control period; the two rates must divide evenly."""
+        ratio = self.plant_rate_hz / self.control_rate_hz
+        n = int(round(ratio))
+        if n < 1 or abs(ratio - n) > 1e-9:
+            raise ValueError(f"plant rate {self.plant_rate_hz} Hz must be a whole multiple of "
+                             f"the control rate {self.control_rate_hz} Hz")
+        return n
+
+
+@dataclass
+class RunResult:
+    """A finished flight: its time series (TIMESERIES_COLUMNS then EXTRA_COLUMNS) and timing."""
+
+    config: RunConfig
+    columns: dict[str, np.ndarray]
+    sim_seconds: float
+    wall_seconds: float
+    airframe: Airframe = field(repr=False)
+
+
+def trajectory_for(case: str) -> Trajectory:
+    """The paper's reference for a case name."""
+    if case == "step":
+        return StepReference()
+    if case == "circle":
+        return CircleReference()
+    raise ValueError(f"unknown case {case!r}; choose from {CASES}")
+
+
+def run_in_process(cfg: RunConfig, progress: Callable[[float, float], None] | None = None,
+                   trajectory: Trajectory | None = None) -> RunResult:
+    """Fly `cfg.case` with plant and controller in this process; returns the time series."""
+    if cfg.case not in CASES:
+        raise ValueError(f"unknown case {cfg.case!r}; choose from {CASES}")
+    airframe = load_airframe(cfg.airframe_path)
+    n_sub = cfg.physics_steps_per_control()
+    plant = Plant(airframe, profile=cfg.profile, seed=cfg.seed, mass_scale=cfg.mass_scale,
+                  rate_hz=cfg.plant_rate_hz)
+    ctl = AbsmcController(airframe, gains=cfg.gains, rate_hz=cfg.control_rate_hz,
+                          adapt=cfg.adapt, epsilon=cfg.epsilon)
+    traj = trajectory or trajectory_for(cfg.case)
+    duration = cfg.resolved_duration()
+    dt_c = 1.0 / cfg.control_rate_hz
+    n_ticks = int(round(duration * cfg.control_rate_hz)) + 1
+    n = airframe.n_rotors
+    L = ctl.layout
+
+    # Preallocated logs; Euler angles are derived after the loop.
+    t_log = np.empty(n_ticks)
+    x_log = np.empty((n_ticks, 13))
+    ref_log = np.empty((n_ticks, 12))
+    out_log = np.empty((n_ticks, ctl.out.shape[0]))
+    w_log = np.empty((n_ticks, n))
+    landed_log = np.empty(n_ticks)
+    status_log = np.empty(n_ticks)
+
+    wall0 = time.perf_counter()
+    next_report = 0.0
+    for k in range(n_ticks):
+        t = k * dt_c
+        truth = plant.x
+        t_log[k] = t
+        x_log[k] = truth[:13]
+        w_log[k] = truth[13:]
+        landed_log[k] = plant.landed
+        ref = traj.at(t).as_array()
+        ref_log[k] = ref
+        status_log[k] = ctl.update_array(plant.measured_array(), ref, dt_c)
+        out_log[k] = ctl.out
+        plant.step(ctl.out[L["motor"]], n_sub)
+        if progress is not None and t >= next_report:
+            progress(t, duration)
+            next_report = t + 0.5
+    wall = time.perf_counter() - wall0
+    if progress is not None:
+        progress(duration, duration)
+
+    euler = np.array([euler_from_quaternion(q) for q in x_log[:, 6:10]])
+    cols: dict[str, np.ndarray] = {"t": t_log}
+    for j, name in enumerate(("x", "y", "z", "vx", "vy", "vz")):
+        cols[name] = x_log[:, j]
+    for j, name in enumerate(("roll", "pitch", "yaw")):
+        cols[name] = euler[:, j]
+    for j, name in enumerate(("p", "q", "r")):
+        cols[name] = x_log[:, 10 + j]
+    for j, name in enumerate(("x_ref", "y_ref", "z_ref")):
+        cols[name] = ref_log[:, j]
+    cols["yaw_ref"] = ref_log[:, 9]
+    thr = out_log[:, L["thrusts"]]
+    mot = out_log[:, L["motor"]]
+    for i in range(n):
+        cols[f"T{i + 1}"] = thr[:, i]
+    for i in range(n):
+        cols[f"w{i + 1}"] = w_log[:, i]
+    cols["roll_ref"] = out_log[:, L["att_ref"]][:, 0]
+    cols["pitch_ref"] = out_log[:, L["att_ref"]][:, 1]
+    for i in range(n):
+        cols[f"u{i + 1}"] = mot[:, i]
+    for j, ch in enumerate(("x", "y", "roll", "pitch", "z", "yaw")):
+        cols[f"s_{ch}"] = out_log[:, L["sliding"]][:, j]
+    for j, ch in enumerate(("x", "y", "roll", "pitch", "z", "yaw")):
+        cols[f"gamma_{ch}"] = out_log[:, L["gammas"]][:, j]
+    wr = out_log[:, L["wrench"]]
+    for j, name in enumerate(("T_cmd", "tau_roll", "tau_pitch", "tau_yaw")):
+        cols[name] = wr[:, j]
+    cols["landed"] = landed_log
+    cols["status"] = status_log
+    missing = [c for c in (*TIMESERIES_COLUMNS, *EXTRA_COLUMNS) if c not in cols]
+    if missing:
+        raise RuntimeError(f"runner produced no column(s) {missing} (airframe has {n} rotors; the "
+                           "time-series format needs 8)")
+    return RunResult(config=cfg, columns=cols, sim_seconds=duration, wall_seconds=wall, airframe=airframe)
