@@ -35,6 +35,14 @@ class Trajectory(Protocol):
     def at(self, t: float) -> Reference: ...
 
 
+def sample_trajectory(traj: Trajectory, ts: np.ndarray) -> np.ndarray:
+    """References at every time in `ts` as rows of Reference.as_array() (vectorised when offered)."""
+    sample = getattr(traj, "sample", None)
+    if sample is not None:
+        return sample(np.asarray(ts, dtype=float))
+    return np.array([traj.at(float(t)).as_array() for t in ts]).reshape(len(ts), 12)
+
+
 @dataclass(frozen=True)
 class StepReference:
     """Case 1: steps applied at `t0` from rest at the origin (defaults: x = y = 1 m, altitude 1 m, yaw 1 rad)."""
@@ -49,6 +57,12 @@ class StepReference:
         if t < self.t0:
             return Reference()
         return Reference(position=np.array([self.x, self.y, -self.altitude]), yaw=self.yaw)
+
+    def sample(self, ts: np.ndarray) -> np.ndarray:
+        out = np.zeros((ts.shape[0], 12))
+        on = ts >= self.t0
+        out[on, 0], out[on, 1], out[on, 2], out[on, 9] = self.x, self.y, -self.altitude, self.yaw
+        return out
 
 
 @dataclass(frozen=True)
@@ -73,6 +87,16 @@ class CircleReference:
             acceleration=np.array([-r * w * w * s, -r * w * w * c, 0.0]),
             yaw=self.yaw,
         )
+
+    def sample(self, ts: np.ndarray) -> np.ndarray:
+        w, r = 2.0 * math.pi / self.period, self.radius
+        s, c = np.sin(w * ts), np.cos(w * ts)
+        out = np.zeros((ts.shape[0], 12))
+        out[:, 0], out[:, 1], out[:, 2] = r * s, r * c, -self.altitude
+        out[:, 3], out[:, 4] = r * w * c, -r * w * s
+        out[:, 6], out[:, 7] = -r * w * w * s, -r * w * w * c
+        out[:, 9] = self.yaw
+        return out
 
 
 @dataclass(frozen=True)

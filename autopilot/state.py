@@ -21,6 +21,15 @@ def euler_from_quaternion(q: np.ndarray) -> np.ndarray:
     return np.array([roll, pitch, yaw])
 
 
+def euler_from_quaternions(q: np.ndarray) -> np.ndarray:
+    """Row-wise ZYX Euler angles (n×3) from body→NED quaternions (n×4, [w, x, y, z])."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return np.column_stack((roll, pitch, yaw))
+
+
 def quaternion_from_euler(euler: np.ndarray) -> np.ndarray:
     """Body→NED quaternion [w, x, y, z] from ZYX Euler angles [roll, pitch, yaw]."""
     roll, pitch, yaw = (float(v) for v in euler)

@@ -14,8 +14,8 @@ import numpy as np
 
 from autopilot.absmc import AbsmcController
 from autopilot.airframe import Airframe, load_airframe
-from autopilot.references import CircleReference, StepReference, Trajectory
-from autopilot.state import euler_from_quaternion
+from autopilot.references import CircleReference, StepReference, Trajectory, sample_trajectory
+from autopilot.state import euler_from_quaternions
 from gcs_tools.runs.timeseries import EXTRA_COLUMNS, TIMESERIES_COLUMNS
 from sitl.plant import Plant
 
@@ -93,7 +93,7 @@ def run_in_process(cfg: RunConfig, progress: Callable[[float, float], None] | No
     # Preallocated logs; Euler angles are derived after the loop.
     t_log = np.empty(n_ticks)
     x_log = np.empty((n_ticks, 13))
-    ref_log = np.empty((n_ticks, 12))
+    ref_log = sample_trajectory(traj, np.arange(n_ticks) * dt_c)
     out_log = np.empty((n_ticks, ctl.out.shape[0]))
     w_log = np.empty((n_ticks, n))
     landed_log = np.empty(n_ticks)
@@ -108,9 +108,7 @@ def run_in_process(cfg: RunConfig, progress: Callable[[float, float], None] | No
         x_log[k] = truth[:13]
         w_log[k] = truth[13:]
         landed_log[k] = plant.landed
-        ref = traj.at(t).as_array()
-        ref_log[k] = ref
-        status_log[k] = ctl.update_array(plant.measured_array(), ref, dt_c)
+        status_log[k] = ctl.update_array(plant.measured_array(), ref_log[k], dt_c)
         out_log[k] = ctl.out
         plant.step(ctl.out[L["motor"]], n_sub)
         if progress is not None and t >= next_report:
@@ -120,7 +118,7 @@ def run_in_process(cfg: RunConfig, progress: Callable[[float, float], None] | No
     if progress is not None:
         progress(duration, duration)
 
-    euler = np.array([euler_from_quaternion(q) for q in x_log[:, 6:10]])
+    euler = euler_from_quaternions(x_log[:, 6:10])
     cols: dict[str, np.ndarray] = {"t": t_log}
     for j, name in enumerate(("x", "y", "z", "vx", "vy", "vz")):
         cols[name] = x_log[:, j]

@@ -31,18 +31,42 @@ STATE_ROTORS = 13
 N_RIGID = 13
 
 # Indices into the packed parameter vector built by `pack_parameters`.
-P_MASS, P_JXX, P_JYY, P_JZZ, P_KT, P_KR, P_G, P_K, P_B, P_WMIN, P_WMAX, P_TAU, P_JROT = range(13)
-N_PARAMS = 13
+P_MASS, P_JXX, P_JYY, P_JZZ, P_KT, P_KR, P_G, P_K, P_B, P_WMIN, P_WMAX, P_TAU, P_JROT, P_LAW = range(14)
+N_PARAMS = 14
+# Motor command laws (airframe `command_law`): rotor speed or rotor thrust linear in u.
+LAW_LINEAR_SPEED, LAW_LINEAR_THRUST = 0.0, 1.0
 # Columns of the per-rotor geometry array: x, y (body FRD, m), spin sign, thrust factor.
 G_X, G_Y, G_SPIN, G_FACTOR = range(4)
 
 
 def pack_parameters(mass: float, inertia: tuple[float, float, float], kt: float, kr: float,
                     g: float, k: float, b: float, omega_min: float, omega_max: float,
-                    motor_tau: float, rotor_inertia: float) -> np.ndarray:
+                    motor_tau: float, rotor_inertia: float, linear_thrust_law: bool = False) -> np.ndarray:
     """Packed physical parameters for the kernels (indices P_*)."""
     return np.array([mass, inertia[0], inertia[1], inertia[2], kt, kr, g, k, b,
-                     omega_min, omega_max, motor_tau, rotor_inertia], dtype=np.float64)
+                     omega_min, omega_max, motor_tau, rotor_inertia,
+                     LAW_LINEAR_THRUST if linear_thrust_law else LAW_LINEAR_SPEED], dtype=np.float64)
+
+
+@kernel
+def speed_command(u: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Rotor-speed commands for normalised motor commands u (clipped to [0, 1]) under the command law.
+
+    linear_speed: ω = ω_min + u (ω_max − ω_min) (Gazebo motor model, RotorPy);
+    linear_thrust: k ω² = T_min + u (T_max − T_min) (PX4 SIH, jMAVSim). A non-finite u gives 0.
+    """
+    out = np.empty(u.shape[0])
+    wmin, wmax = p[P_WMIN], p[P_WMAX]
+    for i in range(u.shape[0]):
+        ui = u[i]
+        if not math.isfinite(ui):
+            ui = 0.0
+        ui = min(max(ui, 0.0), 1.0)
+        if p[P_LAW] == LAW_LINEAR_THRUST:
+            out[i] = math.sqrt(wmin * wmin + ui * (wmax * wmax - wmin * wmin))
+        else:
+            out[i] = wmin + ui * (wmax - wmin)
+    return out
 
 
 @kernel

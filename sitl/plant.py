@@ -62,7 +62,8 @@ class Plant:
             kr=a.rotational_drag, g=a.gravity, k=a.thrust_coefficient, b=a.drag_coefficient,
             omega_min=a.omega_min, omega_max=a.omega_max,
             motor_tau=a.motor_time_constant_s if realistic else 0.0,
-            rotor_inertia=a.rotor_inertia_kg_m2 if realistic else 0.0)
+            rotor_inertia=a.rotor_inertia_kg_m2 if realistic else 0.0,
+            linear_thrust_law=a.command_law == "linear_thrust")
         factor = np.where(a.lower_mask > 0, a.lower_rotor_thrust_factor, 1.0) if realistic \
             else np.ones(a.n_rotors)
         self.geometry = np.column_stack((
@@ -98,8 +99,7 @@ class Plant:
 
     def step(self, motor_commands: np.ndarray, n_steps: int = 1) -> None:
         """Advance `n_steps` physics steps holding normalised commands u ∈ [0, 1] per rotor."""
-        omega_cmd = self.airframe.speed_from_motor_command(np.asarray(motor_commands, dtype=float))
-        self.step_omega(omega_cmd, n_steps)
+        self.step_omega(dyn.speed_command(np.asarray(motor_commands, dtype=np.float64), self.params), n_steps)
 
     def step_omega(self, omega_cmd: np.ndarray, n_steps: int = 1) -> None:
         """Advance `n_steps` physics steps holding rotor-speed commands (rad/s)."""
