@@ -39,7 +39,7 @@ from autopilot.allocation import allocate, pseudo_inverses
 from autopilot.command_filter import filter_step
 from autopilot.gains import (CH_PITCH, CH_ROLL, CH_X, CH_Y, CH_YAW, CH_Z, G_A, G_A3, G_ADAPT,
                              G_AIRBORNE_ALT, G_EPS, G_FILTER_WN, G_FILTER_ZETA, G_GAMMA0,
-                             G_LAMBDA, G_NULLSPACE_TAU, G_THRUST_HEADROOM, G_TILT_MAX, Gains,
+                             G_LAMBDA, G_NULLSPACE_TAU, G_THRUST_FLOOR, G_THRUST_HEADROOM, G_TILT_MAX, Gains,
                              preset)
 from autopilot.jit import kernel
 from autopilot.references import Reference
@@ -208,7 +208,7 @@ def absmc_step(meas: np.ndarray, ref_in: np.ndarray, dt: float, gains: np.ndarra
     tilt_c = max(cph * cth, 0.5)
     kt = nom[N_KT]
     thrust = (m * (g - az) - kt * meas[5]) / tilt_c
-    t_floor = 0.05 * m * g
+    t_floor = gains[G_THRUST_FLOOR] * m * g
     t_ceil = gains[G_THRUST_HEADROOM] * hi.sum()
     if thrust < t_floor:
         thrust = t_floor

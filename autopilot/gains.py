@@ -8,7 +8,7 @@ must be faster than the outer (position) ones once the loops are cascaded.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -18,8 +18,9 @@ CH_X, CH_Y, CH_ROLL, CH_PITCH, CH_Z, CH_YAW = range(6)
 # Packed layout (offsets into the float64 vector the kernel reads).
 G_A, G_LAMBDA, G_GAMMA0, G_GAMMA_MIN, G_GAMMA_MAX, G_S_NORM, G_S_GATE = (0, 6, 12, 18, 24, 30, 36)
 (G_EPS, G_A3, G_FILTER_WN, G_FILTER_ZETA, G_TILT_MAX, G_LMA_LAMBDA, G_LMA_RATE, G_LMA_LEAK,
- G_LMA_WINDOW, G_NULLSPACE_TAU, G_THRUST_HEADROOM, G_ADAPT, G_AIRBORNE_ALT) = range(42, 55)
-N_GAINS = 55
+ G_LMA_WINDOW, G_NULLSPACE_TAU, G_THRUST_HEADROOM, G_ADAPT, G_AIRBORNE_ALT,
+ G_THRUST_FLOOR) = range(42, 56)
+N_GAINS = 56
 
 
 def _six(*v: float) -> tuple[float, ...]:
@@ -50,6 +51,8 @@ class Gains:
     s_gate: tuple[float, ...] = _six(0.5, 0.5, 2.0, 2.0, 0.5, 1.0)   # no adaptation beyond |s| (reaching phase)
     nullspace_tau_s: float = 0.1     # decay of the allocation's null-space part back to the min-norm split
     thrust_headroom: float = 0.9     # collective thrust may use this share of N·T_max (rest for torques)
+    thrust_floor: float = 0.5        # collective never below this share of the nominal weight, so the
+                                     # rotors keep the differential thrust torques need (cf. PX4 MPC_THR_MIN)
     adapt: bool = True
     airborne_altitude_m: float = 0.15  # adaptation only above this height (ground phase frozen)
 
@@ -84,6 +87,7 @@ class Gains:
         v[G_THRUST_HEADROOM] = self.thrust_headroom
         v[G_ADAPT] = 1.0 if self.adapt else 0.0
         v[G_AIRBORNE_ALT] = self.airborne_altitude_m
+        v[G_THRUST_FLOOR] = self.thrust_floor
         return v
 
 

@@ -1,0 +1,233 @@
+"""The autopilot's side of the simulator link: messages -> VehicleState, command -> message.
+
+State comes from ODOMETRY (331) when the simulator sends it (float32, exact to the link's
+rounding), from HIL_STATE_QUATERNION (115) otherwise, so that third-party plants that speak
+only the PX4 API can be flown. The primary source is ODOMETRY while one has arrived within
+the last ODOMETRY_FRESH_USEC of simulated time; HIL_STATE_QUATERNION then only refreshes the
+auxiliary fields. ESC_STATUS (291) gives rotor speeds, EXTENDED_SYS_STATE (245) ground
+contact, HIL_SENSOR (107) the accelerometer (ABSMC itself does not use it).
+
+Every state is checked before the controller sees it: finite, a unit quaternion, a position
+within MAX_POSITION_M of home, speeds and rates a multirotor can have, and a time_usec that
+moves forward. A state that fails is rejected and counted (the loop then goes to its
+failsafe output); a repeat of the last time_usec is reported as a duplicate so that the
+loop can repeat its answer instead of running the controller twice for one instant.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.geodesy import LocalTangentPlane
+from autopilot.sim_link_messages import (
+    FLAG_LOCKSTEP,
+    MODE_ARMED,
+    MSG_ID_ESC_STATUS,
+    MSG_ID_EXTENDED_SYS_STATE,
+    MSG_ID_HIL_SENSOR,
+    MSG_ID_HIL_STATE_QUATERNION,
+    MSG_ID_ODOMETRY,
+    N_CONTROLS,
+    rad_s_from_rpm,
+)
+from autopilot.state import VehicleState
+
+G0 = 9.80665
+ODOMETRY_FRESH_USEC = 100_000
+
+# Plausibility limits: a state beyond these is a broken simulator or link, not a flight.
+MAX_POSITION_M = 50_000.0
+MAX_SPEED_M_S = 150.0
+MAX_BODY_RATE_RAD_S = 60.0
+MAX_QUATERNION_NORM_ERROR = 0.01
+
+_VELOCITY_NED_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_FRD)
+_POSE_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED,)
+
+
+def quaternion_to_rotation(q: np.ndarray) -> np.ndarray:
+    """Body(FRD) -> NED rotation matrix of a unit quaternion [w, x, y, z]."""
+    w, x, y, z = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+@dataclass
+class StateSample:
+    """A state the loop may act on, with its simulator timestamp."""
+
+    time_usec: int
+    state: VehicleState
+    source: str  # "ODOMETRY" or "HIL_STATE_QUATERNION"
+    duplicate: bool = False  # same time_usec as the previous sample (a retransmission)
+
+
+@dataclass
+class DecoderCounters:
+    """Why messages did not become states."""
+
+    accepted: int = 0
+    duplicates: int = 0
+    rejected_nonfinite: int = 0
+    rejected_implausible: int = 0
+    rejected_frame: int = 0
+    rejected_stale: int = 0  # time_usec went backwards
+    reasons: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def rejected(self) -> int:
+        return self.rejected_nonfinite + self.rejected_implausible + self.rejected_frame + self.rejected_stale
+
+
+class RejectedState(Exception):
+    """A state message that must not reach the controller; `kind` says which counter."""
+
+    def __init__(self, kind: str, reason: str) -> None:
+        super().__init__(reason)
+        self.kind = kind
+
+
+def check_state(state: VehicleState) -> None:
+    """Raise RejectedState unless the state is finite and plausible."""
+    if not state.is_finite():
+        raise RejectedState("nonfinite", "non-finite field")
+    norm = float(np.linalg.norm(state.quaternion))
+    if abs(norm - 1.0) > MAX_QUATERNION_NORM_ERROR:
+        raise RejectedState("implausible", f"quaternion norm {norm:.4f}")
+    if float(np.linalg.norm(state.position_ned)) > MAX_POSITION_M:
+        raise RejectedState("implausible", "position too far from home")
+    if float(np.linalg.norm(state.velocity_ned)) > MAX_SPEED_M_S:
+        raise RejectedState("implausible", "speed out of range")
+    if float(np.max(np.abs(state.body_rates))) > MAX_BODY_RATE_RAD_S:
+        raise RejectedState("implausible", "body rate out of range")
+
+
+class StateDecoder:
+    """Turns simulator messages into checked VehicleStates (no sockets: feed it messages)."""
+
+    def __init__(self, ltp: LocalTangentPlane, n_rotors: int) -> None:
+        self.ltp = ltp
+        self.n_rotors = n_rotors
+        self.counters = DecoderCounters()
+        self.rotor_speeds = np.zeros(n_rotors)
+        self.landed = False
+        self.accel_body = np.array([0.0, 0.0, -G0])
+        self.last_time_usec: int | None = None
+        self.last_odometry_usec: int | None = None
+
+    def reset_time(self) -> None:
+        """Forget the last timestamp (a new simulator session may restart its clock)."""
+        self.last_time_usec = None
+        self.last_odometry_usec = None
+
+    def handle(self, msg: mavlink.MAVLink_message) -> StateSample | None:
+        """Absorb one message; return a sample when it is a state the loop should act on."""
+        msg_id = msg.get_msgId()
+        if msg_id == MSG_ID_ODOMETRY:
+            return self._accept(msg, "ODOMETRY", self._from_odometry)
+        if msg_id == MSG_ID_HIL_STATE_QUATERNION:
+            if (self.last_odometry_usec is not None
+                    and msg.time_usec - self.last_odometry_usec <= ODOMETRY_FRESH_USEC):
+                return None
+            return self._accept(msg, "HIL_STATE_QUATERNION", self._from_hil_state_quaternion)
+        if msg_id == MSG_ID_ESC_STATUS:
+            self._absorb_esc(msg)
+        elif msg_id == MSG_ID_EXTENDED_SYS_STATE:
+            self.landed = msg.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+        elif msg_id == MSG_ID_HIL_SENSOR:
+            if msg.fields_updated & 0b111:
+                a = np.array([msg.xacc, msg.yacc, msg.zacc], dtype=float)
+                if np.all(np.isfinite(a)):
+                    self.accel_body = a
+        return None
+
+    def _absorb_esc(self, msg: mavlink.MAVLink_message) -> None:
+        speeds = rad_s_from_rpm(msg.rpm)
+        lo = msg.index
+        hi = min(self.n_rotors, lo + 4)
+        if 0 <= lo < hi:
+            self.rotor_speeds = self.rotor_speeds.copy()
+            self.rotor_speeds[lo:hi] = speeds[:hi - lo]
+
+    def _reject(self, kind: str, reason: str) -> None:
+        c = self.counters
+        setattr(c, f"rejected_{kind}", getattr(c, f"rejected_{kind}") + 1)
+        c.reasons[reason] = c.reasons.get(reason, 0) + 1
+
+    def _accept(self, msg: mavlink.MAVLink_message, source: str, build) -> StateSample | None:
+        time_usec = int(msg.time_usec)
+        if self.last_time_usec is not None and time_usec < self.last_time_usec:
+            self._reject("stale", "time_usec went backwards")
+            return None
+        try:
+            state = build(msg)
+            check_state(state)
+        except RejectedState as exc:
+            self._reject(exc.kind, str(exc))
+            return None
+        if source == "ODOMETRY":
+            self.last_odometry_usec = time_usec
+        duplicate = time_usec == self.last_time_usec
+        if duplicate:
+            self.counters.duplicates += 1
+        else:
+            self.counters.accepted += 1
+        self.last_time_usec = time_usec
+        return StateSample(time_usec, state, source, duplicate)
+
+    def _state(self, t: float, pos, vel, q, rates) -> VehicleState:
+        return VehicleState(t=t, position_ned=pos, velocity_ned=vel, quaternion=q, body_rates=rates,
+                            accel_body=self.accel_body.copy(), rotor_speeds=self.rotor_speeds.copy(),
+                            landed=self.landed)
+
+    @staticmethod
+    def _quaternion(values) -> np.ndarray:
+        q = np.array(values, dtype=float)
+        norm = float(np.linalg.norm(q))
+        if not math.isfinite(norm):
+            raise RejectedState("nonfinite", "non-finite quaternion")
+        if abs(norm - 1.0) > MAX_QUATERNION_NORM_ERROR:
+            raise RejectedState("implausible", f"quaternion norm {norm:.4f}")
+        return q / norm
+
+    def _from_odometry(self, msg: mavlink.MAVLink_message) -> VehicleState:
+        if msg.frame_id not in _POSE_FRAMES:
+            raise RejectedState("frame", f"ODOMETRY frame_id {msg.frame_id} unsupported")
+        q = self._quaternion(msg.q)
+        v = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
+        if msg.child_frame_id == mavlink.MAV_FRAME_BODY_FRD:
+            v = quaternion_to_rotation(q) @ v
+        elif msg.child_frame_id not in _VELOCITY_NED_FRAMES:
+            raise RejectedState("frame", f"ODOMETRY child_frame_id {msg.child_frame_id} unsupported")
+        return self._state(msg.time_usec / 1e6, np.array([msg.x, msg.y, msg.z], dtype=float), v, q,
+                           np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], dtype=float))
+
+    def _from_hil_state_quaternion(self, msg: mavlink.MAVLink_message) -> VehicleState:
+        q = self._quaternion(msg.attitude_quaternion)
+        if not (-90e7 <= msg.lat <= 90e7 and -180e7 <= msg.lon <= 180e7):
+            raise RejectedState("implausible", "latitude/longitude out of range")
+        pos = self.ltp.geodetic_to_ned(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
+        vel = np.array([msg.vx, msg.vy, msg.vz], dtype=float) * 0.01
+        return self._state(msg.time_usec / 1e6, pos, vel, q,
+                           np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], dtype=float))
+
+
+def actuator_controls(time_usec: int, motors: np.ndarray, armed: bool,
+                      lockstep: bool) -> mavlink.MAVLink_hil_actuator_controls_message:
+    """HIL_ACTUATOR_CONTROLS (93): controls[0..n-1] = rotor commands in [0, 1], all zero when disarmed.
+
+    mode = MAV_MODE_FLAG_SAFETY_ARMED | MAV_MODE_FLAG_CUSTOM_MODE_ENABLED when armed (PX4's 1 | 128),
+    flags bit 0 = HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP.
+    """
+    controls = [0.0] * N_CONTROLS
+    if armed:
+        for i, u in enumerate(motors[:N_CONTROLS]):
+            controls[i] = float(u)
+    return mavlink.MAVLink_hil_actuator_controls_message(
+        time_usec, controls, MODE_ARMED if armed else 0, FLAG_LOCKSTEP if lockstep else 0)
