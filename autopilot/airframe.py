@@ -120,12 +120,22 @@ class Airframe:
         return self.omega_min + u * (self.omega_max - self.omega_min)
 
 
-def _line_of(text: str, key: str) -> int | None:
-    """1-based line of the first `key = ...` in the TOML text, for error messages."""
+def _line_of(text: str, key: str, table_index: int | None = None) -> int | None:
+    """1-based line of the first `key = ...` in the TOML text, for error messages.
+
+    With `table_index` i, the search starts at the i-th `[[rotor]]` table header.
+    """
+    lines = text.splitlines()
+    start = 0
+    if table_index is not None:
+        headers = [i for i, line in enumerate(lines) if re.match(r"^\s*\[\[rotor\]\]", line)]
+        if table_index >= len(headers):
+            return None
+        start = headers[table_index]
     pattern = re.compile(rf"^\s*{re.escape(key)}\s*=")
-    for i, line in enumerate(text.splitlines(), start=1):
-        if pattern.match(line):
-            return i
+    for i in range(start, len(lines)):
+        if pattern.match(lines[i]):
+            return i + 1
     return None
 
 
@@ -136,7 +146,9 @@ class _Reader:
         self.data, self.text, self.source = data, text, source
 
     def fail(self, key: str, why: str, leaf: str | None = None) -> AirframeError:
-        line = _line_of(self.text, leaf or key.split(".")[-1].split("[")[0])
+        rotor = re.match(r"^rotor\[(\d+)\]\.", key)
+        line = _line_of(self.text, leaf or key.split(".")[-1].split("[")[0],
+                        int(rotor.group(1)) if rotor else None)
         where = f"{self.source}:{line}" if line else self.source
         return AirframeError(f"{where}: key '{key}': {why}")
 
