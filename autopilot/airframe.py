@@ -269,7 +269,9 @@ def load_airframe(path: str | Path | None = None) -> Airframe:
         return parse_airframe(text, source=f"<package>/airframes/{DEFAULT_AIRFRAME}")
     p = Path(path)
     try:
-        text = p.read_text()
+        text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise AirframeError(f"{p}: cannot read airframe file: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise AirframeError(f"{p}: not a UTF-8 text file (byte {exc.start}): is this a TOML airframe?") from exc
     return parse_airframe(text, source=str(p))

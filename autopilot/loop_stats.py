@@ -96,12 +96,18 @@ class LoopStats:
         """Forget the last tick time (after a reconnect, so the gap is not counted as a period)."""
         self._last_tick = None
 
-    def state(self, *, missing: int = 0, late: bool = False, rejected: bool = False) -> None:
-        """Record a state message: received (always), with `missing` skipped steps before it."""
+    def state_received(self, missing: int = 0) -> None:
+        """A good state arrived, `missing` expected steps after the previous one (lockstep gaps)."""
         self.states_received += 1
         self.states_missing += missing
-        self.states_late += int(late)
-        self.states_rejected += int(rejected)
+
+    def state_rejected(self) -> None:
+        """A state message was rejected (non-finite, implausible, unknown frame, stale)."""
+        self.states_rejected += 1
+
+    def state_late(self) -> None:
+        """A real-time tick found no state newer than the previous tick's."""
+        self.states_late += 1
 
     def summary(self) -> LoopSummary:
         p = self._periods.values

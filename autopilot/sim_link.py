@@ -60,12 +60,17 @@ def quaternion_to_rotation(q: np.ndarray) -> np.ndarray:
 
 @dataclass
 class StateSample:
-    """A state the loop may act on, with its simulator timestamp."""
+    """A state message the loop must act on, with its simulator timestamp.
+
+    `state` is None when the message was rejected; `rejected` then names the reason kind
+    ("nonfinite", "implausible", "frame", or "stale": time_usec went backwards).
+    """
 
     time_usec: int
-    state: VehicleState
+    state: VehicleState | None
     source: str  # "ODOMETRY" or "HIL_STATE_QUATERNION"
     duplicate: bool = False  # same time_usec as the previous sample (a retransmission)
+    rejected: str | None = None
 
 
 @dataclass
@@ -155,22 +160,21 @@ class StateDecoder:
             self.rotor_speeds = self.rotor_speeds.copy()
             self.rotor_speeds[lo:hi] = speeds[:hi - lo]
 
-    def _reject(self, kind: str, reason: str) -> None:
+    def _reject(self, time_usec: int, source: str, kind: str, reason: str) -> StateSample:
         c = self.counters
         setattr(c, f"rejected_{kind}", getattr(c, f"rejected_{kind}") + 1)
         c.reasons[reason] = c.reasons.get(reason, 0) + 1
+        return StateSample(time_usec, None, source, rejected=kind)
 
-    def _accept(self, msg: mavlink.MAVLink_message, source: str, build) -> StateSample | None:
+    def _accept(self, msg: mavlink.MAVLink_message, source: str, build) -> StateSample:
         time_usec = int(msg.time_usec)
         if self.last_time_usec is not None and time_usec < self.last_time_usec:
-            self._reject("stale", "time_usec went backwards")
-            return None
+            return self._reject(time_usec, source, "stale", "time_usec went backwards")
         try:
             state = build(msg)
             check_state(state)
         except RejectedState as exc:
-            self._reject(exc.kind, str(exc))
-            return None
+            return self._reject(time_usec, source, exc.kind, str(exc))
         if source == "ODOMETRY":
             self.last_odometry_usec = time_usec
         duplicate = time_usec == self.last_time_usec

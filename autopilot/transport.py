@@ -74,8 +74,9 @@ def parse_endpoint(text: str, default_scheme: str = "tcp") -> Endpoint:
         port = int(parts[2])
     except ValueError as exc:
         raise ValueError(f"port must be an integer, got {parts[2]!r}") from exc
-    if not 0 < port < 65536:
-        raise ValueError(f"port must be in 1..65535, got {port}")
+    lowest = 0 if scheme in ("tcpin", "udpin") else 1  # a server may ask for any free port (0)
+    if not lowest <= port < 65536:
+        raise ValueError(f"port must be in {lowest}..65535, got {port}")
     return Endpoint(scheme, host=parts[1], port=port)
 
 

@@ -16,7 +16,6 @@ from autopilot.absmc import AbsmcController
 from autopilot.airframe import Airframe, load_airframe
 from autopilot.references import CircleReference, StepReference, Trajectory, sample_trajectory
 from autopilot.state import euler_from_quaternions
-from gcs_tools.runs.timeseries import EXTRA_COLUMNS, TIMESERIES_COLUMNS
 from sitl.plant import Plant
 
 CASES = ("step", "circle")
@@ -72,12 +71,23 @@ def trajectory_for(case: str) -> Trajectory:
     raise ValueError(f"unknown case {case!r}; choose from {CASES}")
 
 
+def _warm_up(airframe: Airframe, cfg: RunConfig) -> None:
+    """Load (or compile, on a fresh install) the kernels before the clock starts."""
+    plant = Plant(airframe, profile=cfg.profile)
+    ctl = AbsmcController(airframe, gains=cfg.gains, rate_hz=cfg.control_rate_hz)
+    ctl.update_array(plant.measured_array(), np.zeros(12))
+    plant.step(ctl.out[ctl.layout["motor"]], 1)
+
+
 def run_in_process(cfg: RunConfig, progress: Callable[[float, float], None] | None = None,
                    trajectory: Trajectory | None = None) -> RunResult:
     """Fly `cfg.case` with plant and controller in this process; returns the time series."""
     if cfg.case not in CASES:
         raise ValueError(f"unknown case {cfg.case!r}; choose from {CASES}")
     airframe = load_airframe(cfg.airframe_path)
+    if airframe.n_rotors != 8:
+        raise ValueError(f"{airframe.source}: the time-series format needs 8 rotors, this airframe "
+                         f"has {airframe.n_rotors}")
     n_sub = cfg.physics_steps_per_control()
     plant = Plant(airframe, profile=cfg.profile, seed=cfg.seed, mass_scale=cfg.mass_scale,
                   rate_hz=cfg.plant_rate_hz)
@@ -99,6 +109,7 @@ def run_in_process(cfg: RunConfig, progress: Callable[[float, float], None] | No
     landed_log = np.empty(n_ticks)
     status_log = np.empty(n_ticks)
 
+    _warm_up(airframe, cfg)
     wall0 = time.perf_counter()
     next_report = 0.0
     for k in range(n_ticks):
@@ -148,8 +159,4 @@ def run_in_process(cfg: RunConfig, progress: Callable[[float, float], None] | No
         cols[name] = wr[:, j]
     cols["landed"] = landed_log
     cols["status"] = status_log
-    missing = [c for c in (*TIMESERIES_COLUMNS, *EXTRA_COLUMNS) if c not in cols]
-    if missing:
-        raise RuntimeError(f"runner produced no column(s) {missing} (airframe has {n} rotors; the "
-                           "time-series format needs 8)")
     return RunResult(config=cfg, columns=cols, sim_seconds=duration, wall_seconds=wall, airframe=airframe)

@@ -2,8 +2,17 @@
 
 The first columns are fixed (the flight-core contract); more columns may follow.
 SI units, NED, radians; T* are commanded rotor thrusts (N), w* actual rotor speeds (rad/s).
+
+Numbers are written with `%.12g`: 12 significant digits, so a position of up to 100 m
+round-trips to better than 1e-10 m, and integers (flags, status codes) print as integers.
+Figures and metrics are computed from the file, never from in-memory state only.
 """
 from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
 
 TIMESERIES_COLUMNS: tuple[str, ...] = (
     "t", "x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q", "r",
@@ -21,3 +30,97 @@ EXTRA_COLUMNS: tuple[str, ...] = (
     "T_cmd", "tau_roll", "tau_pitch", "tau_yaw",
     "landed", "status",
 )
+
+FLOAT_FORMAT = "%.12g"
+
+
+class TimeseriesError(ValueError):
+    """A malformed time-series file; the message names the file and the line."""
+
+
+def _validate(columns: Mapping[str, np.ndarray]) -> tuple[list[str], np.ndarray]:
+    """Check the column contract and stack the columns into an (n_rows, n_cols) array."""
+    names = list(columns)
+    for name in TIMESERIES_COLUMNS:
+        if name not in columns:
+            raise ValueError(f"time series lacks required column '{name}'")
+    head = names[: len(TIMESERIES_COLUMNS)]
+    if tuple(head) != TIMESERIES_COLUMNS:
+        wrong = next(n for n, want in zip(head, TIMESERIES_COLUMNS) if n != want)
+        raise ValueError(f"column '{wrong}' is out of place: the time series must start with "
+                         f"{','.join(TIMESERIES_COLUMNS)}")
+    for name in names:
+        if not name or any(c in name for c in ',\n\r"'):
+            raise ValueError(f"column name {name!r} cannot be written to CSV")
+    arrays = [np.asarray(columns[n], dtype=float) for n in names]
+    n_rows = arrays[0].shape
+    for name, a in zip(names, arrays):
+        if a.ndim != 1:
+            raise ValueError(f"column '{name}' must be one-dimensional, has shape {a.shape}")
+        if a.shape != n_rows:
+            raise ValueError(f"column '{name}' has {a.shape[0]} rows, column 't' has {n_rows[0]}")
+    return names, np.column_stack(arrays) if arrays[0].size else np.empty((0, len(names)))
+
+
+def write_csv(path: str | Path, columns: Mapping[str, np.ndarray]) -> Path:
+    """Write the columns (in mapping order, TIMESERIES_COLUMNS first) as CSV; return the path.
+
+    Raises ValueError naming the first missing or misplaced contract column.
+    """
+    names, data = _validate(columns)
+    row_format = ",".join([FLOAT_FORMAT] * len(names))
+    path = Path(path)
+    with path.open("w", encoding="ascii", newline="\n") as fh:
+        fh.write(",".join(names) + "\n")
+        if len(data):
+            fh.write("\n".join(row_format % tuple(row) for row in data.tolist()))
+            fh.write("\n")
+    return path
+
+
+def _locate_bad_line(path: Path, lines: list[str], n_cols: int) -> TimeseriesError:
+    """Find the first data line that does not parse, for an error message that names it."""
+    for lineno, line in enumerate(lines[1:], start=2):
+        fields = line.split(",")
+        if len(fields) != n_cols:
+            return TimeseriesError(f"{path}:{lineno}: expected {n_cols} fields, found {len(fields)}")
+        for col, text in enumerate(fields, start=1):
+            try:
+                float(text)
+            except ValueError:
+                return TimeseriesError(f"{path}:{lineno}: field {col} is not a number: {text!r}")
+    return TimeseriesError(f"{path}: cannot parse the data")
+
+
+def read_csv(path: str | Path) -> dict[str, np.ndarray]:
+    """Read a time-series CSV into {column: float64 array}, in file order.
+
+    Raises TimeseriesError (a ValueError) naming the file and line on a malformed file:
+    missing or duplicate header names, the contract columns absent or out of order,
+    a row with the wrong number of fields or a field that is not a number.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="ascii")
+    except UnicodeDecodeError as exc:
+        raise TimeseriesError(f"{path}: not an ASCII CSV file ({exc.reason} at byte {exc.start})") from exc
+    lines = text.rstrip("\n").split("\n")
+    if not lines or not lines[0].strip():
+        raise TimeseriesError(f"{path}:1: empty file, expected a header line")
+    names = [n.strip() for n in lines[0].split(",")]
+    seen: set[str] = set()
+    for name in names:
+        if not name or name in seen:
+            raise TimeseriesError(f"{path}:1: {'empty' if not name else 'duplicate'} column name {name!r}")
+        seen.add(name)
+    if tuple(names[: len(TIMESERIES_COLUMNS)]) != TIMESERIES_COLUMNS:
+        raise TimeseriesError(f"{path}:1: header must start with {','.join(TIMESERIES_COLUMNS)}")
+    if len(lines) == 1:
+        return {n: np.empty(0) for n in names}
+    try:
+        data = np.loadtxt(lines[1:], delimiter=",", dtype=float, ndmin=2)
+    except ValueError:
+        raise _locate_bad_line(path, lines, len(names)) from None
+    if data.shape[1] != len(names):
+        raise _locate_bad_line(path, lines, len(names))
+    return {n: data[:, i].copy() for i, n in enumerate(names)}

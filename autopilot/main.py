@@ -1,0 +1,153 @@
+"""`octo-autopilot`: the ABSMC flight process on the simulator MAVLink link.
+
+It connects to a simulator as PX4 does (`--sim tcp:127.0.0.1:4560`: TCP client, retrying
+until the simulator is up, HEARTBEAT first; UDP and serial too), turns what it receives
+into the controller's NED state about home (autopilot.sim_link), runs the ABSMC at a fixed
+rate (default 500 Hz) in lockstep or real time (autopilot.sim_link_loop) and answers with
+HIL_ACTUATOR_CONTROLS. Until the GCS link exists, `--demo step|circle` arms the vehicle and
+flies the paper's case from its first state on; without `--demo` it stays disarmed and
+answers zeros. Loop statistics are printed on exit and on SIGUSR1.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from autopilot.absmc import AbsmcController
+from autopilot.airframe import AirframeError, load_airframe
+from autopilot.geodesy import DEFAULT_HOME, LocalTangentPlane, parse_home
+from autopilot.references import CircleReference, StepReference, Trajectory
+from autopilot.sim_link import StateDecoder
+from autopilot.sim_link_loop import FlightLoop, LinkRunner, LockstepRunner, RealtimeRunner
+from autopilot.sim_link_messages import AUTOPILOT_COMPID, AUTOPILOT_SYSID
+from autopilot.transport import MavlinkPort, open_link, parse_endpoint
+
+PROG = "octo-autopilot"
+DEFAULT_SIM = "tcp:127.0.0.1:4560"
+DEMOS = ("step", "circle")
+
+
+def demo_trajectory(case: str) -> Trajectory:
+    """The paper's reference for a demo case (Case 1 step, Case 2 circle)."""
+    if case == "step":
+        return StepReference()
+    if case == "circle":
+        return CircleReference()
+    raise ValueError(f"unknown demo {case!r}; choose from {DEMOS}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description=(
+        "ABSMC autopilot for the coaxial octorotor, flying a simulator over the PX4 simulator "
+        "MAVLink API (HIL_* / ODOMETRY in, HIL_ACTUATOR_CONTROLS out)."))
+    p.add_argument("--sim", default=DEFAULT_SIM, metavar="CONN",
+                   help="simulator connection: tcp:HOST:PORT, udp:HOST:PORT, udpin:HOST:PORT, "
+                        "serial:DEVICE:BAUD (default: %(default)s)")
+    p.add_argument("--demo", choices=DEMOS, default=None,
+                   help="arm and fly the paper's Case 1 (step) or Case 2 (circle) from the first state")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S seconds of flight (default: run until interrupted)")
+    p.add_argument("--realtime", action="store_true",
+                   help="run on the monotonic clock at the fixed rate instead of answering each "
+                        "state message (lockstep)")
+    p.add_argument("--speed", type=float, default=1.0, metavar="F",
+                   help="with --realtime: the simulator's speed factor (default: %(default)s)")
+    p.add_argument("--rate", type=float, default=500.0, metavar="HZ",
+                   help="control rate (default: %(default)g)")
+    p.add_argument("--airframe", metavar="PATH", default=None,
+                   help="airframe TOML, the controller's nominal model (default: the packaged paper airframe)")
+    p.add_argument("--gains", choices=("default", "paper"), default="default",
+                   help="gain preset (default: %(default)s)")
+    p.add_argument("--no-adapt", dest="adapt", action="store_false",
+                   help="fix gamma at its nominal value (default: LMA adaptation on)")
+    p.add_argument("--epsilon", type=float, default=None, metavar="EPS",
+                   help="boundary layer of sat(s/eps), 0 = sgn (default: the preset's)")
+    p.add_argument("--home", default=None, metavar="LAT,LON,ALT",
+                   help="home, for simulators that send only HIL_STATE_QUATERNION (default: "
+                        f"{DEFAULT_HOME.lat_deg},{DEFAULT_HOME.lon_deg},{DEFAULT_HOME.alt_m})")
+    p.add_argument("--log", metavar="FILE", default=None,
+                   help="write the flight's time series (timeseries.csv format) on exit")
+    p.add_argument("--connect-timeout", type=float, default=None, metavar="S",
+                   help="give up if the simulator cannot be reached for S seconds (default: keep trying)")
+    return p
+
+
+def _check_positive(name: str, value: float | None, allow_none: bool = True) -> None:
+    if value is None and allow_none:
+        return
+    if value is None or not (math.isfinite(value) and value > 0):
+        raise ValueError(f"--{name} must be a positive number, got {value}")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of octo-autopilot; exit code 0 on a finished or interrupted flight, 1 when
+    the simulator could not be reached, 2 on bad options."""
+    args = build_parser().parse_args(argv)
+    try:
+        for name in ("duration", "speed", "rate", "connect_timeout"):
+            _check_positive(name.replace("_", "-"), getattr(args, name))
+        if args.epsilon is not None and not (math.isfinite(args.epsilon) and args.epsilon >= 0):
+            raise ValueError(f"--epsilon must be a number >= 0, got {args.epsilon}")
+        endpoint = parse_endpoint(args.sim)
+        home = parse_home(args.home) if args.home else DEFAULT_HOME
+        airframe = load_airframe(args.airframe)
+        controller = AbsmcController(airframe, gains=args.gains, rate_hz=args.rate,
+                                     adapt=args.adapt, epsilon=args.epsilon)
+    except (ValueError, AirframeError) as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+
+    def log(text: str) -> None:
+        print(f"{PROG}: {text}", file=sys.stderr, flush=True)
+
+    trajectory = demo_trajectory(args.demo) if args.demo else None
+    loop = FlightLoop(airframe, controller, args.rate, trajectory, record=args.log is not None)
+    decoder = StateDecoder(LocalTangentPlane(home), airframe.n_rotors)
+    try:
+        link = open_link(endpoint)
+    except OSError as exc:
+        log(f"error: cannot open {endpoint}: {exc}")
+        return 1
+    port = MavlinkPort(link, AUTOPILOT_SYSID, AUTOPILOT_COMPID)
+    kwargs = dict(duration_s=args.duration, log=log, connect_timeout_s=args.connect_timeout)
+    runner: LinkRunner = (RealtimeRunner(loop, port, decoder, speed=args.speed, **kwargs) if args.realtime
+                          else LockstepRunner(loop, port, decoder, **kwargs))
+    signal.signal(signal.SIGINT, runner.stop)
+    signal.signal(signal.SIGTERM, runner.stop)
+    signal.signal(signal.SIGUSR1, lambda *_: log(loop.stats.summary().format()))
+    mode = f"real time x{args.speed:g}" if args.realtime else "lockstep"
+    log(f"{mode}, {args.rate:g} Hz, {'demo ' + args.demo if args.demo else 'disarmed (no demo)'}, "
+        f"airframe {airframe.name}, simulator {endpoint}")
+    try:
+        runner.run()
+    finally:
+        port.close()
+        log(loop.stats.summary().format())
+        c = decoder.counters
+        lc = port.counters
+        log(f"link: {lc.messages_in} in, {lc.messages_out} out, garbage {lc.garbage_bytes} B, "
+            f"bad crc {lc.bad_crc}, bad frames {lc.bad_frames}, unknown {lc.unknown}; states accepted "
+            f"{c.accepted}, duplicates {c.duplicates}, rejected {c.rejected} {c.reasons or ''}")
+        if args.log and loop.recorder is not None:
+            write_log(Path(args.log), loop)
+    if runner.unreachable:
+        log("error: could not reach the simulator")
+        return 1
+    return 0
+
+
+def write_log(path: Path, loop: FlightLoop) -> None:
+    """Write the recorded flight in the time-series CSV format (gcs_tools.runs.timeseries)."""
+    from gcs_tools.runs.timeseries import write_csv
+
+    assert loop.recorder is not None
+    write_csv(path, loop.recorder.columns(loop.controller.layout))
+    print(f"{PROG}: wrote {len(loop.recorder)} rows to {path}", file=sys.stderr, flush=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

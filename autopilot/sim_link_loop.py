@@ -1,0 +1,423 @@
+"""The autopilot's fixed-rate loop over the simulator link: control, failsafe, record.
+
+`FlightLoop` is the logic (no sockets, no clocks of its own): given a state sample, or the
+news that there is none, it runs the ABSMC and returns the rotor commands. The runners
+wire it to a MavlinkPort:
+
+- lockstep (`run_lockstep`): control on each state message with the actual time step
+  (simulated time; a simulator stepping at another rate or unevenly is fine), answer each
+  with HIL_ACTUATOR_CONTROLS carrying the state's time_usec and the lockstep flag.
+- real time (`run_realtime`): a deadline scheduler over time.monotonic at the control rate
+  controls with the latest state; waiting is a select() on the link until a spin margin
+  before the deadline, then a short spin, so the period error stays well under 0.5 ms.
+
+Failsafe (declared behaviour). A state that is rejected (non-finite, implausible, unknown
+frame), or in real time no fresh state for STALE_AFTER_S (100 ms), puts the loop in
+failsafe: for FAILSAFE_HOLD_S (50 ms) after the last good state it repeats the last good
+command (one lost or corrupted message passes unnoticed), then it commands every rotor
+the nominal hover thrust m g / N (level, no torque: the controller's own safe output).
+The controller's memory is untouched; when good state returns it resumes with the time
+step since its last run, clipped to MAX_DT_FACTOR control periods so that the gap does not
+kick its integrators. Failsafe ticks are recorded with status STATUS_BAD_STATE.
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.absmc import STATUS_BAD_STATE, AbsmcController
+from autopilot.airframe import Airframe
+from autopilot.loop_stats import LoopStats
+from autopilot.references import HoldReference, Trajectory
+from autopilot.sim_link import StateDecoder, StateSample, actuator_controls
+from autopilot.state import VehicleState, euler_from_quaternions
+from autopilot.transport import MavlinkPort, TcpClientLink
+
+STALE_AFTER_S = 0.100
+FAILSAFE_HOLD_S = 0.050
+MAX_DT_FACTOR = 4.0
+HEARTBEAT_PERIOD_S = 1.0
+
+
+def hover_command(airframe: Airframe) -> np.ndarray:
+    """Motor command giving every rotor the nominal hover thrust m g / N."""
+    omega = math.sqrt(airframe.hover_thrust_per_rotor_N / airframe.thrust_coefficient)
+    return airframe.motor_command_from_speed(np.full(airframe.n_rotors, omega))
+
+
+class Recorder:
+    """One time-series row per control tick, kept as arrays; columns in the in-process layout."""
+
+    def __init__(self, n_rotors: int, n_out: int) -> None:
+        self.n = n_rotors
+        self._rows: list[np.ndarray] = []
+        self._width = 1 + 13 + 12 + n_out + n_rotors + 2
+
+    def add(self, t: float, meas: np.ndarray, ref: np.ndarray, out: np.ndarray,
+            rotor_speeds: np.ndarray, landed: bool, status: int) -> None:
+        row = np.empty(self._width)
+        row[0] = t
+        row[1:14] = meas
+        row[14:26] = ref
+        i = 26 + out.shape[0]
+        row[26:i] = out
+        row[i:i + self.n] = rotor_speeds
+        row[i + self.n] = float(landed)
+        row[i + self.n + 1] = status
+        self._rows.append(row)
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+    def columns(self, layout: dict[str, slice]) -> dict[str, np.ndarray]:
+        """TIMESERIES_COLUMNS then EXTRA_COLUMNS, named as gcs_tools.runs.timeseries names them."""
+        n = self.n
+        a = np.array(self._rows).reshape(len(self._rows), self._width)
+        meas, ref = a[:, 1:14], a[:, 14:26]
+        i = 26 + layout["size"].start
+        out = a[:, 26:i]
+        w, landed, status = a[:, i:i + n], a[:, i + n], a[:, i + n + 1]
+        euler = euler_from_quaternions(meas[:, 6:10]) if len(a) else np.empty((0, 3))
+        cols: dict[str, np.ndarray] = {"t": a[:, 0]}
+        for j, name in enumerate(("x", "y", "z", "vx", "vy", "vz")):
+            cols[name] = meas[:, j]
+        for j, name in enumerate(("roll", "pitch", "yaw")):
+            cols[name] = euler[:, j]
+        for j, name in enumerate(("p", "q", "r")):
+            cols[name] = meas[:, 10 + j]
+        for j, name in enumerate(("x_ref", "y_ref", "z_ref")):
+            cols[name] = ref[:, j]
+        cols["yaw_ref"] = ref[:, 9]
+        thr, mot = out[:, layout["thrusts"]], out[:, layout["motor"]]
+        for k in range(n):
+            cols[f"T{k + 1}"] = thr[:, k]
+        for k in range(n):
+            cols[f"w{k + 1}"] = w[:, k]
+        att = out[:, layout["att_ref"]]
+        cols["roll_ref"], cols["pitch_ref"] = att[:, 0], att[:, 1]
+        for k in range(n):
+            cols[f"u{k + 1}"] = mot[:, k]
+        for j, ch in enumerate(("x", "y", "roll", "pitch", "z", "yaw")):
+            cols[f"s_{ch}"] = out[:, layout["sliding"]][:, j]
+        for j, ch in enumerate(("x", "y", "roll", "pitch", "z", "yaw")):
+            cols[f"gamma_{ch}"] = out[:, layout["gammas"]][:, j]
+        for j, name in enumerate(("T_cmd", "tau_roll", "tau_pitch", "tau_yaw")):
+            cols[name] = out[:, layout["wrench"]][:, j]
+        cols["landed"] = landed
+        cols["status"] = status
+        return cols
+
+
+def _packed(state: VehicleState) -> np.ndarray:
+    return np.concatenate((state.position_ned, state.velocity_ned, state.quaternion,
+                           state.body_rates)).astype(float)
+
+
+@dataclass
+class TickResult:
+    """What one control tick decided."""
+
+    motors: np.ndarray
+    status: int
+    failsafe: bool
+
+
+class FlightLoop:
+    """ABSMC on each tick, the declared failsafe when there is no good state, and the record.
+
+    `trajectory` None means no flight plan: disarmed (all-zero answers) until one is given.
+    Reference time is measured from the first state of the flight.
+    """
+
+    def __init__(self, airframe: Airframe, controller: AbsmcController, rate_hz: float,
+                 trajectory: Trajectory | None = None, record: bool = False) -> None:
+        self.airframe = airframe
+        self.controller = controller
+        self.nominal_dt = 1.0 / rate_hz
+        self.trajectory = trajectory
+        self.armed = trajectory is not None
+        self.stats = LoopStats(self.nominal_dt)
+        self.hover = hover_command(airframe)
+        layout = controller.layout
+        self._motor = layout["motor"]
+        self.recorder = Recorder(airframe.n_rotors, layout["size"].start) if record else None
+        self.t0: float | None = None
+        self.t_last_control: float | None = None
+        self.t_last_good: float | None = None
+        self.last_good_state: VehicleState | None = None
+        self.last_motors = np.zeros(airframe.n_rotors)
+        self.failsafe = False
+
+    def restart(self) -> None:
+        """A new flight (the simulator restarted): fresh controller, reference time from the next state."""
+        self.controller.reset()
+        self.t0 = self.t_last_control = self.t_last_good = None
+        self.last_good_state = None
+        self.last_motors = np.zeros(self.airframe.n_rotors)
+        self.failsafe = False
+        self.stats.restart_period()
+
+    def elapsed(self, t: float) -> float:
+        """Flight time of loop-clock time t (0 at the flight's first state)."""
+        return 0.0 if self.t0 is None else t - self.t0
+
+    def _reference(self, t_rel: float) -> np.ndarray:
+        if self.trajectory is None:
+            return HoldReference().at(t_rel).as_array()
+        return self.trajectory.at(t_rel).as_array()
+
+    def control(self, t: float, state: VehicleState, compute_start: float | None = None) -> TickResult:
+        """One tick with a good state at loop-clock time t."""
+        wall0 = time.perf_counter() if compute_start is None else compute_start
+        if self.t0 is None:
+            self.t0 = t
+        if self.t_last_control is None:
+            dt = self.nominal_dt
+        else:
+            dt = min(t - self.t_last_control, MAX_DT_FACTOR * self.nominal_dt)
+        t_rel = t - self.t0
+        ref = self._reference(t_rel)
+        meas = _packed(state)
+        ctl = self.controller
+        status = ctl.update_array(meas, ref, dt) if dt > 0 else STATUS_BAD_STATE
+        motors = ctl.out[self._motor].copy() if self.armed else np.zeros(self.airframe.n_rotors)
+        self.t_last_control = t
+        self.t_last_good = t
+        self.last_good_state = state
+        self.last_motors = motors
+        self.failsafe = False
+        if self.recorder is not None:
+            self.recorder.add(t_rel, meas, ref, ctl.out, state.rotor_speeds, state.landed, status)
+        self.stats.tick(t, time.perf_counter() - wall0)
+        return TickResult(motors, status, False)
+
+    def no_state(self, t: float, compute_start: float | None = None) -> TickResult:
+        """One tick without a good state (rejected or stale): the declared failsafe output."""
+        wall0 = time.perf_counter() if compute_start is None else compute_start
+        if not self.armed:
+            motors = np.zeros(self.airframe.n_rotors)
+        elif self.t_last_good is not None and t - self.t_last_good <= FAILSAFE_HOLD_S:
+            motors = self.last_motors
+        else:
+            motors = self.hover
+        self.failsafe = True
+        if self.recorder is not None and self.last_good_state is not None:
+            st = self.last_good_state
+            ctl = self.controller
+            out = ctl.out.copy()
+            out[self._motor] = motors
+            self.recorder.add(self.elapsed(t), _packed(st), self._reference(self.elapsed(t)), out,
+                              st.rotor_speeds, st.landed, STATUS_BAD_STATE)
+        self.stats.tick(t, time.perf_counter() - wall0, failsafe=True)
+        return TickResult(motors, STATUS_BAD_STATE, True)
+
+
+def heartbeat(armed: bool) -> mavlink.MAVLink_heartbeat_message:
+    """The autopilot's HEARTBEAT on the simulator link (MAV_TYPE_OCTOROTOR, component 1)."""
+    base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+    return mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_OCTOROTOR, mavlink.MAV_AUTOPILOT_GENERIC, base, 0,
+        mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY, 3)
+
+
+class LinkRunner:
+    """Wires a FlightLoop to the simulator link (both modes share connection handling)."""
+
+    def __init__(self, loop: FlightLoop, port: MavlinkPort, decoder: StateDecoder,
+                 duration_s: float | None = None, log: Callable[[str], None] = print,
+                 connect_timeout_s: float | None = None) -> None:
+        self.loop = loop
+        self.port = port
+        self.decoder = decoder
+        self.duration_s = duration_s
+        self.log = log
+        self.connect_timeout_s = connect_timeout_s
+        self.running = True
+        self.finished = False
+        self.unreachable = False  # gave up connecting (connect_timeout_s passed)
+        self._next_heartbeat = 0.0
+        self._generation = -1
+        self._last_answer: tuple[int, mavlink.MAVLink_hil_actuator_controls_message] | None = None
+
+    def stop(self, *_: object) -> None:
+        self.running = False
+
+    def _connect(self) -> bool:
+        """(Re)connect a TCP client, retrying until the simulator is up; HEARTBEAT first."""
+        link = self.port.link
+        if isinstance(link, TcpClientLink) and not link.connected:
+            self.log(f"connecting to {link.describe()} ...")
+            deadline = None if self.connect_timeout_s is None else time.monotonic() + self.connect_timeout_s
+            while self.running:
+                slice_s = 0.5 if deadline is None else min(0.5, deadline - time.monotonic())
+                if slice_s <= 0:
+                    self.unreachable = True
+                    return False
+                if link.connect(timeout_s=slice_s):
+                    break
+            if not link.connected:
+                return False
+        if link.generation != self._generation:
+            if self._generation != -1:
+                self.log(f"reconnected to {link.describe()}")
+            else:
+                self.log(f"connected to {link.describe()}")
+            self._generation = link.generation
+            self.decoder.reset_time()
+            self._last_answer = None
+            self.loop.stats.restart_period()
+            self._next_heartbeat = 0.0
+        self._heartbeat(time.monotonic())
+        return True
+
+    def _heartbeat(self, now: float) -> None:
+        if now >= self._next_heartbeat:
+            self.port.send(heartbeat(self.loop.armed))
+            self._next_heartbeat = now + HEARTBEAT_PERIOD_S
+
+    def _done(self, t_rel: float) -> bool:
+        return self.duration_s is not None and t_rel >= self.duration_s - 1e-9
+
+
+class LockstepRunner(LinkRunner):
+    """Answer every state message at once; simulated time is the loop's clock."""
+
+    def run(self) -> None:
+        while self.running and not self.finished:
+            if not self._connect():
+                return
+            msgs = self.port.receive(0.1)
+            self._heartbeat(time.monotonic())
+            for msg in msgs:
+                wall0 = time.perf_counter()
+                sample = self.decoder.handle(msg)
+                if sample is not None:
+                    self._on_sample(sample, wall0)
+                if self.finished:
+                    break
+
+    def _on_sample(self, sample: StateSample, wall0: float) -> None:
+        loop = self.loop
+        t = sample.time_usec / 1e6
+        if sample.rejected == "stale":  # an old step: answered already, or never to be
+            loop.stats.state_rejected()
+            return
+        if sample.rejected is not None:  # answer it, or the simulator waits: failsafe output
+            loop.stats.state_rejected()
+            self._answer(sample.time_usec, loop.no_state(t, wall0))
+            return
+        if sample.duplicate:  # the simulator resent a step: repeat the answer, do not re-run
+            if self._last_answer is not None and self._last_answer[0] == sample.time_usec:
+                self.port.send(self._last_answer[1])
+            return
+        missing = 0
+        if loop.t_last_control is not None:
+            if t < loop.t_last_control:  # the simulator restarted its clock (a new flight)
+                loop.restart()
+            else:
+                missing = max(0, int(round((t - loop.t_last_control) / loop.nominal_dt)) - 1)
+        loop.stats.state_received(missing)
+        assert sample.state is not None
+        result = loop.control(t, sample.state, wall0)
+        self._answer(sample.time_usec, result)
+        if self._done(loop.elapsed(t)):
+            self.finished = True
+
+    def _answer(self, time_usec: int, result: TickResult) -> None:
+        msg = actuator_controls(time_usec, result.motors, self.loop.armed, lockstep=True)
+        self._last_answer = (time_usec, msg)
+        self.port.send(msg)
+
+
+class DeadlineScheduler:
+    """Fixed-period ticks on time.monotonic: wait in `idle(timeout)` until near the deadline, then spin."""
+
+    def __init__(self, period_s: float, spin_s: float = 0.0004,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.period_s = period_s
+        self.spin_s = spin_s
+        self.clock = clock
+        self.deadline: float | None = None
+
+    def wait(self, idle: Callable[[float], None]) -> tuple[float, int]:
+        """Block until the next deadline; returns (tick start time, ticks skipped because late)."""
+        now = self.clock()
+        if self.deadline is None:
+            self.deadline = now
+        skipped = 0
+        if now > self.deadline + self.period_s:  # late by more than a period: skip, do not burst
+            skipped = int((now - self.deadline) / self.period_s)
+            self.deadline += skipped * self.period_s
+        while True:
+            remaining = self.deadline - self.clock()
+            if remaining <= 0:
+                break
+            if remaining > self.spin_s:
+                idle(remaining - self.spin_s)
+        start = self.clock()
+        self.deadline += self.period_s
+        return start, skipped
+
+
+class RealtimeRunner(LinkRunner):
+    """Control at the fixed rate on the monotonic clock with the latest good state.
+
+    The loop clock is monotonic time times `speed` (the simulator's --speed).
+    """
+
+    def __init__(self, *args, speed: float = 1.0, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.speed = speed
+        self.scheduler = DeadlineScheduler(self.loop.nominal_dt / speed)
+        self._latest: StateSample | None = None
+        self._latest_at = -math.inf
+        self._bad = False  # the newest state message was rejected
+        self._fresh = False  # a good state arrived since the previous tick
+
+    def _absorb(self, timeout_s: float) -> None:
+        for msg in self.port.receive(timeout_s):
+            sample = self.decoder.handle(msg)
+            if sample is None or sample.duplicate:
+                continue
+            if sample.rejected is not None:
+                self.loop.stats.state_rejected()
+                self._bad = sample.rejected != "stale" or self._bad
+                continue
+            self.loop.stats.state_received()
+            self._latest, self._latest_at = sample, time.monotonic()
+            self._bad = False
+            self._fresh = True
+
+    def run(self) -> None:
+        loop = self.loop
+        start: float | None = None
+        while self.running and not self.finished:
+            if not self._connect():
+                return
+            tick, skipped = self.scheduler.wait(self._absorb)
+            if skipped:
+                loop.stats.overrun(skipped)
+            self._heartbeat(tick)
+            latest = self._latest
+            if latest is None:  # nothing to act on yet: no answer before the first state
+                continue
+            wall0 = time.perf_counter()
+            if start is None:
+                start = tick
+            t = (tick - start) * self.speed
+            if not self._fresh:
+                loop.stats.state_late()
+            if self._bad or tick - self._latest_at > STALE_AFTER_S:  # wall-clock staleness
+                result = loop.no_state(t, wall0)
+            else:
+                assert latest.state is not None
+                result = loop.control(t, latest.state, wall0)
+            self._fresh = False
+            self.port.send(actuator_controls(latest.time_usec, result.motors, loop.armed, lockstep=False))
+            if self._done(loop.elapsed(t)):
+                self.finished = True

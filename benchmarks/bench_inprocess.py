@@ -1,0 +1,121 @@
+"""Speed of the flight core against its targets (a benchmark, not a test).
+
+1. The in-process Case 2 circle (40 s simulated) flown `--runs` times: real-time factor =
+   simulated seconds / wall seconds of the flight loop (RunResult.wall_seconds; setup and
+   JIT compilation excluded: one short warm-up flight runs first). Target: >= 50x.
+2. One ABSMC step, `AbsmcController.update(state, ref)`: median and p99 over `--calls`
+   calls after a warm-up, states and references along the circle. Target: <= 50 us median.
+
+Run: python benchmarks/bench_inprocess.py [--json FILE]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from autopilot.absmc import AbsmcController
+from autopilot.airframe import load_airframe
+from autopilot.references import CircleReference
+from autopilot.state import VehicleState
+from gcs_tools.inprocess import RunConfig, run_in_process
+
+TARGET_RTF = 50.0
+TARGET_STEP_US = 50.0
+
+
+def bench_inprocess(runs: int) -> dict[str, Any]:
+    """Fly the circle `runs` times; real-time factor of each flight loop."""
+    run_in_process(RunConfig(case="circle", duration=1.0))  # warm-up: JIT compile or cache load
+    results = []
+    for _ in range(runs):
+        start = time.perf_counter()
+        res = run_in_process(RunConfig(case="circle"))
+        total = time.perf_counter() - start
+        results.append({"sim_s": res.sim_seconds, "loop_wall_s": res.wall_seconds, "total_wall_s": total,
+                        "real_time_factor": res.sim_seconds / res.wall_seconds})
+    rtfs = [r["real_time_factor"] for r in results]
+    median = statistics.median(rtfs)
+    return {"runs": results, "median_rtf": median, "best_rtf": max(rtfs),
+            "target_rtf": TARGET_RTF, "median_over_target": median / TARGET_RTF}
+
+
+def circle_inputs(n: int, rate_hz: float) -> tuple[list[VehicleState], list[Any]]:
+    """States a few mm off the circle reference, and the references, at the control rate."""
+    traj = CircleReference()
+    states, refs = [], []
+    for k in range(n):
+        t = k / rate_hz
+        ref = traj.at(t)
+        offset = 2e-3 * np.array([math.sin(3.1 * t), math.cos(2.3 * t), 0.5 * math.sin(1.7 * t)])
+        states.append(VehicleState(t=t, position_ned=ref.position + offset, velocity_ned=ref.velocity.copy(),
+                                   rotor_speeds=np.full(8, 350.0)))
+        refs.append(ref)
+    return states, refs
+
+
+def bench_controller_step(calls: int, warmup: int, rate_hz: float = 500.0) -> dict[str, Any]:
+    """Per-call time of AbsmcController.update in microseconds."""
+    ctl = AbsmcController(load_airframe(), rate_hz=rate_hz)
+    states, refs = circle_inputs(warmup + calls, rate_hz)
+    for k in range(warmup):
+        ctl.update(states[k], refs[k])
+    times = np.empty(calls)
+    clock = time.perf_counter_ns
+    for i in range(calls):
+        k = warmup + i
+        t0 = clock()
+        ctl.update(states[k], refs[k])
+        times[i] = clock() - t0
+    us = times / 1e3
+    median = float(np.median(us))
+    return {"calls": calls, "warmup_calls": warmup, "median_us": median, "p99_us": float(np.percentile(us, 99)),
+            "mean_us": float(np.mean(us)), "target_median_us": TARGET_STEP_US,
+            "target_over_median": TARGET_STEP_US / median}
+
+
+def table(inproc: dict[str, Any], step: dict[str, Any]) -> str:
+    """The figures as a small plain-text table."""
+    lines = ["in-process circle, 40 s simulated (real-time factor = sim s / flight-loop wall s)",
+             f"{'run':>5} {'loop wall (s)':>14} {'total wall (s)':>15} {'real-time factor':>17}"]
+    for i, r in enumerate(inproc["runs"], start=1):
+        lines.append(f"{i:>5} {r['loop_wall_s']:>14.3f} {r['total_wall_s']:>15.3f} {r['real_time_factor']:>16.1f}x")
+    lines += [
+        f"median {inproc['median_rtf']:.1f}x, best {inproc['best_rtf']:.1f}x; target >= {TARGET_RTF:g}x: "
+        f"median is {inproc['median_over_target']:.2f} x the target",
+        "",
+        f"ABSMC step, AbsmcController.update, {step['calls']} calls after {step['warmup_calls']} warm-up",
+        f"median {step['median_us']:.1f} us, p99 {step['p99_us']:.1f} us, mean {step['mean_us']:.1f} us; "
+        f"target <= {TARGET_STEP_US:g} us median: {step['target_over_median']:.2f} x faster than the target",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=3, help="circle flights (default: %(default)s)")
+    parser.add_argument("--calls", type=int, default=20000, help="timed controller calls (default: %(default)s)")
+    parser.add_argument("--warmup", type=int, default=2000, help="untimed controller calls first (default: %(default)s)")
+    parser.add_argument("--json", metavar="FILE", type=Path, default=None, help="also write the figures as JSON")
+    args = parser.parse_args(argv)
+    inproc = bench_inprocess(args.runs)
+    step = bench_controller_step(args.calls, args.warmup)
+    print(table(inproc, step))
+    if args.json is not None:
+        machine = {"python": sys.version.split()[0], "platform": platform.platform(),
+                   "processor": platform.processor() or platform.machine(), "numpy": np.__version__}
+        args.json.write_text(json.dumps({"inprocess_circle": inproc, "controller_step": step,
+                                         "machine": machine}, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

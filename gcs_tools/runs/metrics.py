@@ -1,0 +1,220 @@
+"""Flight metrics computed from the time series alone (the columns of timeseries.csv).
+
+They turn the paper's figures into numbers, so that a change that makes the vehicle fly
+worse shows up in metrics.json. Definitions (t is the `t` column; one row per control step):
+
+Channels. x, y (m), z and yaw (rad). The z channel is altitude, value = -z against
+ref = -z_ref, so a climb is a positive step. Yaw differences are wrapped to [-pi, pi].
+Each channel is one of three kinds, decided from its reference:
+
+- ``step``: the reference is constant over the last second of the run. The step starts at
+  t_s, the first sample where the reference differs from its initial value (the first
+  sample when it never does); the step is final ref - value(t_s), its size S its absolute
+  value. A step smaller than MIN_SCALE (0.05 m or rad) counts as ``regulation``.
+- ``tracking``: the reference still moves during the last second (circle x, y); t_s = t[0].
+- ``regulation``: a constant reference the vehicle starts at (circle yaw = 0); t_s = t[0].
+
+Each kind has a scale R: S for a step, the reference's peak-to-peak for tracking, and
+never below MIN_SCALE (so R = MIN_SCALE for regulation). The settling band is
+SETTLE_BAND * R (2 %; 1e-3 absolute for regulation). The error e(t) is |value - final ref|
+for a step and |value - ref(t)| otherwise.
+
+- ``settling_time_s``: time from t_s until e enters the band for the last time and stays
+  in it to the end of the run (linearly interpolated between samples); 0 if it never
+  leaves the band; null if it is not inside the band over the whole last second (a run
+  that only brushes the band at its end has not been shown to settle).
+- ``overshoot_pct``: for a step, the largest excursion beyond the final reference in the
+  direction of the step, as % of S (0 if none). For tracking and regulation, the largest
+  e over the run as % of R.
+- ``steady_state_error``: |mean(ref - value)| over the last second (the whole run if shorter).
+- ``final_abs_error``: |ref - value| at the last sample.
+
+Whole run. ``rms_position_error_m``: RMS of the 3-D position error |p_ref - p| over
+t >= ``settle_window_start_s`` (default DEFAULT_SETTLE_WINDOW_S[case]: 10 s for step,
+15 s for circle; null if the run ends before it). ``max_yaw_error_rad``: max |wrap(yaw_ref -
+yaw)|. ``thrust_min_N`` / ``thrust_max_N``: the extreme commanded thrusts over T1..T8
+(the rotor limits are ``thrust_limit_min_N`` / ``thrust_limit_max_N``).
+``saturated_fraction``: fraction of control steps where any commanded T_i is within
+1e-6 * limit_max of either limit. ``chatter_N``: mean |T_i[k] - T_i[k-1]| over the rotors
+and the control steps of the last half of the run (k and k-1 both in it). ``max_tilt_deg``:
+max acos(cos(roll) cos(pitch)). ``final_abs_roll_rad`` / ``final_abs_pitch_rad`` at the last
+sample. ``sim_seconds`` = t[-1] - t[0]; ``control_period_s`` the median sample spacing;
+``real_time_factor`` = sim_seconds / wall_seconds.
+
+A value that cannot be computed (NaN in the data, an empty window) is written as null.
+"""
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+SETTLE_BAND = 0.02  # settling band as a fraction of the channel's scale
+MIN_SCALE = 0.05  # m or rad: smallest scale, so the tightest band is 1e-3 absolute
+STEADY_STATE_WINDOW_S = 1.0
+SATURATION_TOLERANCE = 1e-6  # times the rotor's thrust limit
+DEFAULT_SETTLE_WINDOW_S: dict[str, float] = {"step": 10.0, "circle": 15.0}
+CHANNELS = ("x", "y", "z", "yaw")
+METRIC_NAMES = ("settling_time_s", "overshoot_pct", "steady_state_error", "final_abs_error")
+THRUST_COLUMNS = tuple(f"T{i}" for i in range(1, 9))
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Wrap angles to [-pi, pi)."""
+    return (np.asarray(a, dtype=float) + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _channel_signals(columns: Mapping[str, np.ndarray], channel: str) -> tuple[np.ndarray, np.ndarray]:
+    """(value, ref) of a channel; for z the altitude -z against -z_ref."""
+    if channel == "z":
+        return -np.asarray(columns["z"], float), -np.asarray(columns["z_ref"], float)
+    return np.asarray(columns[channel], float), np.asarray(columns[f"{channel}_ref"], float)
+
+
+def _last_second(t: np.ndarray) -> np.ndarray:
+    """Boolean mask of the samples in the last STEADY_STATE_WINDOW_S of the run."""
+    return t >= t[-1] - STEADY_STATE_WINDOW_S
+
+
+def _settling_time(t: np.ndarray, e: np.ndarray, band: float, k0: int) -> float | None:
+    """Time from t[k0] until e stays within band to the end (interpolated); None if it does not
+    stay in the band over at least the last STEADY_STATE_WINDOW_S."""
+    outside = ~(e[k0:] <= band)  # NaN counts as outside
+    if not outside.any():
+        return 0.0
+    last = k0 + int(np.flatnonzero(outside)[-1])
+    if last == len(e) - 1 or t[last + 1] > t[-1] - STEADY_STATE_WINDOW_S:
+        return None  # not inside the band for the whole last second: not shown to settle
+    e_out, e_in = e[last], e[last + 1]
+    frac = (e_out - band) / (e_out - e_in) if math.isfinite(e_out) and e_out > e_in else 1.0
+    return float(t[last] + frac * (t[last + 1] - t[last]) - t[k0])
+
+
+def channel_metrics(t: np.ndarray, value: np.ndarray, ref: np.ndarray, *, angular: bool = False) -> dict[str, Any]:
+    """Settling time, overshoot, steady-state and final error of one channel (module docstring)."""
+    diff = wrap_angle if angular else np.asarray
+    ref_cont = np.unwrap(ref) if angular else ref
+    last = _last_second(t)
+    tol = 1e-9 * max(1.0, float(np.nanmax(np.abs(ref_cont))))
+    constant_at_end = float(np.ptp(ref_cont[last])) <= tol
+    kind, k0 = "tracking", 0
+    if constant_at_end:
+        moved = np.flatnonzero(np.abs(ref_cont - ref_cont[0]) > tol)
+        k0 = int(moved[0]) if moved.size else 0
+        step = float(diff(ref[-1] - value[k0]))
+        kind = "step" if abs(step) >= MIN_SCALE else "regulation"
+    if kind == "step":
+        scale = abs(step)
+        err_signed = diff(value - ref[-1])
+        excess = np.max(np.sign(step) * err_signed[k0:])
+        overshoot = 100.0 * float(np.maximum(excess, 0.0)) / scale
+    else:
+        scale = max(float(np.ptp(ref_cont)), MIN_SCALE)
+        err_signed = diff(value - ref)
+        overshoot = 100.0 * float(np.max(np.abs(err_signed))) / scale
+    band = SETTLE_BAND * scale
+    return {
+        "kind": kind,
+        "step_start_s": float(t[k0]),
+        "scale": scale,
+        "band": band,
+        "settling_time_s": _settling_time(t, np.abs(err_signed), band, k0),
+        "overshoot_pct": overshoot,
+        "steady_state_error": abs(float(np.mean(diff(ref[last] - value[last])))),
+        "final_abs_error": abs(float(diff(ref[-1] - value[-1]))),
+    }
+
+
+def compute_metrics(columns: Mapping[str, np.ndarray], *, case: str, profile: str, wall_seconds: float,
+                    thrust_min_N: float, thrust_max_N: float,
+                    settle_window_start_s: float | None = None) -> dict[str, Any]:
+    """Metrics of one run from its time-series columns (definitions in the module docstring).
+
+    thrust_min_N / thrust_max_N are the rotor thrust limits of the airframe flown.
+    """
+    t = np.asarray(columns["t"], dtype=float)
+    if t.size < 2:
+        raise ValueError(f"need at least two samples to compute metrics, got {t.size}")
+    if settle_window_start_s is None:
+        if case not in DEFAULT_SETTLE_WINDOW_S:
+            raise ValueError(f"no default settle window for case '{case}': pass settle_window_start_s")
+        settle_window_start_s = DEFAULT_SETTLE_WINDOW_S[case]
+    dt = float(np.median(np.diff(t)))
+    sim_seconds = float(t[-1] - t[0])
+
+    channels = {}
+    for ch in CHANNELS:
+        value, ref = _channel_signals(columns, ch)
+        channels[ch] = channel_metrics(t, value, ref, angular=(ch == "yaw"))
+
+    pos = np.column_stack([columns[c] for c in ("x", "y", "z")]).astype(float)
+    pos_ref = np.column_stack([columns[c] for c in ("x_ref", "y_ref", "z_ref")]).astype(float)
+    window = t >= settle_window_start_s
+    err2 = np.sum((pos_ref - pos) ** 2, axis=1)
+    rms = math.sqrt(float(np.mean(err2[window]))) if window.any() else None
+    yaw_err = np.abs(wrap_angle(np.asarray(columns["yaw_ref"], float) - np.asarray(columns["yaw"], float)))
+
+    thrusts = np.column_stack([columns[c] for c in THRUST_COLUMNS]).astype(float)
+    sat_tol = SATURATION_TOLERANCE * thrust_max_N
+    saturated = np.any((thrusts <= thrust_min_N + sat_tol) | (thrusts >= thrust_max_N - sat_tol), axis=1)
+    half = t >= t[0] + 0.5 * (t[-1] - t[0])
+    chatter = float(np.mean(np.abs(np.diff(thrusts[half], axis=0)))) if half.sum() >= 2 else None
+
+    roll = np.asarray(columns["roll"], float)
+    pitch = np.asarray(columns["pitch"], float)
+    tilt = np.degrees(np.arccos(np.clip(np.cos(roll) * np.cos(pitch), -1.0, 1.0)))
+
+    metrics: dict[str, Any] = {
+        "case": case,
+        "profile": profile,
+        "n_samples": int(t.size),
+        "control_period_s": dt,
+        "sim_seconds": sim_seconds,
+        "wall_seconds": float(wall_seconds),
+        "real_time_factor": sim_seconds / wall_seconds if wall_seconds > 0 else None,
+        "settle_window_start_s": float(settle_window_start_s),
+        "rms_position_error_m": rms,
+        "max_yaw_error_rad": float(np.max(yaw_err)),
+        "channels": channels,
+    }
+    for ch in CHANNELS:
+        for name in METRIC_NAMES:
+            metrics[f"{ch}_{name}"] = channels[ch][name]
+    metrics.update({
+        "thrust_min_N": float(np.min(thrusts)),
+        "thrust_max_N": float(np.max(thrusts)),
+        "thrust_limit_min_N": float(thrust_min_N),
+        "thrust_limit_max_N": float(thrust_max_N),
+        "saturated_fraction": float(np.mean(saturated)),
+        "chatter_N": chatter,
+        "max_tilt_deg": float(np.max(tilt)),
+        "final_abs_roll_rad": abs(float(roll[-1])),
+        "final_abs_pitch_rad": abs(float(pitch[-1])),
+    })
+    return metrics
+
+
+def _json_safe(obj: Any) -> Any:
+    """Plain JSON types: NaN and inf become null, numpy scalars become Python numbers."""
+    if isinstance(obj, Mapping):
+        return {str(k): _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    return obj
+
+
+def write_metrics(path: str | Path, metrics: Mapping[str, Any]) -> Path:
+    """Write metrics as indented JSON (NaN/inf as null); return the path."""
+    path = Path(path)
+    path.write_text(json.dumps(_json_safe(metrics), indent=2, allow_nan=False) + "\n")
+    return path

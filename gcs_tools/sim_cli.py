@@ -1,0 +1,249 @@
+"""`octo-sim`: fly one of the paper's cases and write timeseries.csv, metrics.json and figures.
+
+`octo-sim demo step|circle --in-process` flies the plant and the ABSMC in this process
+(gcs_tools.inprocess). Without --in-process the case is to be flown over the MAVLink links
+by octo-sitl and octo-autopilot (`run_over_link`, not wired yet). Either way the artefacts
+are made the same way: metrics and figures from the written CSV file, so that metrics.json
+can be recomputed from timeseries.csv alone.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+import time
+from collections.abc import Callable, Sequence
+from datetime import datetime
+from pathlib import Path
+from typing import Any, TextIO
+
+from autopilot.airframe import AirframeError, load_airframe
+from gcs_tools.runs.figures import make_figures
+from gcs_tools.runs.metrics import CHANNELS, compute_metrics, write_metrics
+from gcs_tools.runs.timeseries import read_csv, write_csv
+
+PROG = "octo-sim"
+CASES = ("step", "circle")
+DEFAULT_DURATION_S = {"step": 20.0, "circle": 40.0}
+PROGRESS_INTERVAL_S = 0.2
+
+Progress = Callable[[float, float], None]
+
+
+class CliError(Exception):
+    """Bad input or an unavailable mode: reported as one line, exit code 2."""
+
+
+def _parse_number(text: str, kind: type, ok: Callable[[Any], bool], want: str) -> Any:
+    """argparse type helper: text as int or float, checked by ok, or a usage error naming want."""
+    try:
+        value = kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be {want}, got {text!r}") from None
+    if not (math.isfinite(value) and ok(value)):
+        raise argparse.ArgumentTypeError(f"must be {want}, got {text!r}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    return _parse_number(text, float, lambda v: v > 0, "a positive number")
+
+
+def _non_negative_float(text: str) -> float:
+    return _parse_number(text, float, lambda v: v >= 0, "a number >= 0")
+
+
+def _non_negative_int(text: str) -> int:
+    return _parse_number(text, int, lambda v: v >= 0, "an integer >= 0")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The octo-sim argument parser; every option's help states its default."""
+    parser = argparse.ArgumentParser(
+        prog=PROG, description="Fly the coaxial octorotor under ABSMC and write the run's artefacts.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    demo = sub.add_parser(
+        "demo", help="fly the paper's Case 1 (step) or Case 2 (circle)",
+        description="Fly the paper's Case 1 (step) or Case 2 (circle); write timeseries.csv, "
+                    "metrics.json and figures into --out.")
+    demo.add_argument("case", choices=CASES, help="step: Case 1, circle: Case 2")
+    demo.add_argument("--in-process", action="store_true",
+                      help="fly plant and controller in this process (default: off, i.e. over "
+                           "MAVLink, which needs octo-sitl and octo-autopilot)")
+    demo.add_argument("--out", metavar="DIR", default=None,
+                      help="output directory (default: runs/<YYYYmmdd-HHMMSS>-<case>/)")
+    demo.add_argument("--profile", choices=("ideal", "realistic"), default="ideal",
+                      help="plant model: the paper's ideal one, or realistic with motor lag, coaxial "
+                           "loss, rotor inertia and sensor noise (default: %(default)s)")
+    demo.add_argument("--gains", choices=("default", "paper"), default="default",
+                      help="gain preset: the tuned default, or the paper's eq. (47) (default: %(default)s)")
+    demo.add_argument("--no-adapt", dest="adapt", action="store_false",
+                      help="fix gamma at its nominal value, no LMA adaptation (default: adaptation on)")
+    demo.add_argument("--epsilon", metavar="EPS", type=_non_negative_float, default=None,
+                      help="boundary layer of sat(s/eps); 0 gives the paper's sgn "
+                           "(default: the gain preset's)")
+    demo.add_argument("--mass-scale", metavar="F", type=_positive_float, default=1.0,
+                      help="plant mass times F, unknown to the controller (default: %(default)s)")
+    demo.add_argument("--seed", metavar="N", type=_non_negative_int, default=0,
+                      help="random seed of the realistic profile's noise (default: %(default)s)")
+    demo.add_argument("--duration", metavar="S", type=_positive_float, default=None,
+                      help="simulated seconds (default: 20 for step, 40 for circle)")
+    demo.add_argument("--plant-rate", metavar="HZ", type=_positive_float, default=1000.0,
+                      help="plant (RK4) integration rate (default: %(default)g)")
+    demo.add_argument("--control-rate", metavar="HZ", type=_positive_float, default=500.0,
+                      help="controller rate, one time-series row per control step (default: %(default)g)")
+    demo.add_argument("--airframe", metavar="PATH", default=None,
+                      help="airframe TOML file (default: the packaged paper airframe, "
+                           "autopilot/airframes/coax_octo_paper.toml)")
+    demo.add_argument("--no-figures", dest="figures", action="store_false",
+                      help="skip the PNG figures (default: draw them)")
+    return parser
+
+
+def make_config(args: argparse.Namespace) -> Any:
+    """The in-process RunConfig for the parsed demo arguments."""
+    from gcs_tools.inprocess import RunConfig
+
+    return RunConfig(
+        case=args.case, profile=args.profile, gains=args.gains, adapt=args.adapt,
+        epsilon=args.epsilon, mass_scale=args.mass_scale, seed=args.seed,
+        duration=args.duration if args.duration is not None else DEFAULT_DURATION_S[args.case],
+        plant_rate_hz=args.plant_rate, control_rate_hz=args.control_rate,
+        airframe_path=args.airframe,
+    )
+
+
+def run_in_process(cfg: Any, progress: Progress | None = None) -> Any:
+    """Fly the case in this process (gcs_tools.inprocess)."""
+    from gcs_tools.inprocess import run_in_process as fly
+
+    return fly(cfg, progress=progress)
+
+
+def run_over_link(cfg: Any, progress: Progress | None = None) -> Any:
+    """Fly the case through octo-sitl and octo-autopilot over MAVLink (not wired yet)."""
+    raise CliError("flying over MAVLink needs octo-sitl and octo-autopilot, which octo-sim cannot "
+                   "start yet; use --in-process to fly plant and controller in one process")
+
+
+class ProgressLine:
+    """`\\r`-updated progress on a terminal, at most every PROGRESS_INTERVAL_S; silent otherwise."""
+
+    def __init__(self, stream: TextIO) -> None:
+        self.stream = stream
+        self.enabled = stream.isatty()
+        self.start = time.perf_counter()
+        self.last = -math.inf
+        self.shown = False
+
+    def __call__(self, sim_s: float, total_s: float) -> None:
+        now = time.perf_counter()
+        if not self.enabled or now - self.last < PROGRESS_INTERVAL_S:
+            return
+        self.last = now
+        wall = now - self.start
+        rtf = f"{sim_s / wall:6.1f}x" if wall > 0 else "   -"
+        pct = 100.0 * sim_s / total_s if total_s > 0 else 0.0
+        self.stream.write(f"\r  sim {sim_s:7.2f} / {total_s:.1f} s  {pct:5.1f} %  wall {wall:6.2f} s  {rtf}")
+        self.stream.flush()
+        self.shown = True
+
+    def close(self) -> None:
+        if self.shown:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _fmt(value: Any, spec: str, none: str = "never") -> str:
+    return none if value is None else format(value, spec)
+
+
+def summary(metrics: dict[str, Any]) -> str:
+    """A short plain-text table of the run's key figures."""
+    units = {"x": "m", "y": "m", "z": "m", "yaw": "rad"}
+    lines = [f"{'channel':<8} {'settling (s)':>12} {'overshoot (%)':>13} {'ss error':>10} {'final |e|':>10}"]
+    for ch in CHANNELS:
+        m = metrics["channels"][ch]
+        name = "altitude" if ch == "z" else ch
+        lines.append(f"{name:<8} {_fmt(m['settling_time_s'], '12.3f'):>12} {_fmt(m['overshoot_pct'], '13.2f', '-'):>13} "
+                     f"{_fmt(m['steady_state_error'], '10.2e', '-'):>10} {_fmt(m['final_abs_error'], '10.2e', '-'):>10}"
+                     f"  {units[ch]}")
+    rms = metrics["rms_position_error_m"]
+    lines += [
+        f"RMS position error from {metrics['settle_window_start_s']:g} s: "
+        f"{_fmt(rms, '.3e', 'n/a (run ends before)')} m;  max |yaw error| {_fmt(metrics['max_yaw_error_rad'], '.3e', '-')} rad",
+        f"thrust range [{metrics['thrust_min_N']:.3f}, {metrics['thrust_max_N']:.3f}] N "
+        f"(limits [{metrics['thrust_limit_min_N']:.3f}, {metrics['thrust_limit_max_N']:.3f}]);  "
+        f"saturated {100 * metrics['saturated_fraction']:.2f} % of steps;  "
+        f"chatter {_fmt(metrics['chatter_N'], '.3e', '-')} N/step;  max tilt {_fmt(metrics['max_tilt_deg'], '.2f', '-')} deg",
+        f"simulated {metrics['sim_seconds']:.2f} s in {metrics['wall_seconds']:.2f} s wall: "
+        f"{_fmt(metrics['real_time_factor'], '.1f', '-')}x real time",
+    ]
+    return "\n".join(lines)
+
+
+def _default_out(case: str) -> Path:
+    return Path("runs") / f"{datetime.now():%Y%m%d-%H%M%S}-{case}"
+
+
+def demo(args: argparse.Namespace) -> int:
+    """Fly one case, then write timeseries.csv, metrics.json and the figures from the CSV."""
+    try:
+        airframe = load_airframe(args.airframe)
+    except AirframeError as exc:
+        raise CliError(f"bad airframe: {exc}") from None
+    try:
+        cfg = make_config(args)
+    except ValueError as exc:
+        raise CliError(f"bad option: {exc}") from None
+    fly = run_in_process if args.in_process else run_over_link
+    out = Path(args.out) if args.out is not None else _default_out(args.case)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CliError(f"cannot create output directory {out}: {exc.strerror}") from None
+
+    mode = "in-process" if args.in_process else "over MAVLink"
+    print(f"{PROG}: flying {args.case} ({cfg.duration:g} s, {mode}, profile {args.profile}, "
+          f"gains {args.gains}, airframe {airframe.name}) -> {out}", file=sys.stderr)
+    progress = ProgressLine(sys.stderr)
+    try:
+        result = fly(cfg, progress=progress)
+    except AirframeError as exc:
+        raise CliError(f"bad airframe: {exc}") from None
+    except ValueError as exc:  # options the runner refuses, e.g. rates that do not divide
+        raise CliError(f"cannot fly {args.case}: {exc}") from None
+    finally:
+        progress.close()
+
+    csv_path = write_csv(out / "timeseries.csv", result.columns)
+    metrics = compute_metrics(read_csv(csv_path), case=args.case, profile=args.profile,
+                              wall_seconds=result.wall_seconds,
+                              thrust_min_N=result.airframe.thrust_min_N,
+                              thrust_max_N=result.airframe.thrust_max_N)
+    metrics["config"] = dataclasses.asdict(result.config)
+    metrics["airframe"] = {"name": result.airframe.name, "source": result.airframe.source}
+    artefacts = [csv_path, write_metrics(out / "metrics.json", metrics)]
+    if args.figures:
+        artefacts += make_figures(csv_path, args.case, out, thrust_max_N=result.airframe.thrust_max_N)
+    print(summary(metrics))
+    print("wrote " + ", ".join(str(p) for p in artefacts))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of octo-sim; returns the process exit code."""
+    args = build_parser().parse_args(argv)
+    try:
+        return demo(args)
+    except CliError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"\n{PROG}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,597 @@
+"""`octo-sitl`: the plant behind the simulator end of a PX4-style simulator MAVLink link.
+
+A thin module around `sitl.plant.Plant` (all physics lives there). It serves one autopilot
+at a time (TCP server on 127.0.0.1:4560 by default; UDP or a serial port instead) and, as
+PX4's simulators do, starts streaming only after the autopilot's first HEARTBEAT.
+
+The exchange (lockstep, the default). The plant steps at `--rate` (1 kHz), the link at
+`--sensor-rate` (500 Hz, the controller's rate), so one exchange covers
+n = rate / sensor_rate physics steps. For exchange k, with time_usec = k * 1e6 / sensor_rate
+(an exact integer):
+
+    plant -> autopilot   state at t_k: ESC_STATUS, [EXTENDED_SYS_STATE], HIL_SENSOR,
+                         [HIL_GPS], ODOMETRY, HIL_STATE_QUATERNION
+    autopilot -> plant   HIL_ACTUATOR_CONTROLS answering t_k (time_usec >= t_k)
+    plant                holds that command over n physics steps, then sends t_{k+1}
+
+which is the in-process loop's sequence exactly (read the estimate at t_k, control, hold
+for n steps), so a lockstep flight over the link is the in-process flight up to float32
+rounding. One state per control step is PX4's lockstep too (one sensor message, one
+actuator answer); `--sensor-rate` equal to `--rate` sends every physics step. time_usec is
+the only clock: nothing advances until the answer arrives. An answer that never comes (a
+frame lost to line noise on UDP or serial) is asked for again by resending the same step
+after `--resend-timeout`; an answer with an older time_usec is stale and ignored. A
+rejected answer (non-finite or out-of-range controls) still completes the step, with the
+last good command, so a broken autopilot cannot stall the plant and NaN never reaches it.
+
+Real time (`--realtime [--speed F]`): physics steps are paced by the monotonic clock
+(F times real time), each with the latest valid command; state goes out every sensor step.
+Simulated time starts with the first autopilot; when the autopilot goes away the motors stop
+(an ESC losing its signal) and the vehicle falls, as hardware would.
+
+Both modes: HEARTBEAT at 1 Hz of wall time; SET_MESSAGE_INTERVAL (COMMAND_LONG 511) changes
+the rate of HIL_SENSOR, HIL_GPS, HIL_STATE_QUATERNION, ODOMETRY and ESC_STATUS (PX4 asks
+for HIL_STATE_QUATERNION this way); a status line on stderr every `--status-interval` s;
+clean exit on SIGINT/SIGTERM. A disconnected autopilot is waited for; `--reset-on-connect`
+starts every new connection with the vehicle on the ground at t = 0. Bytes that are not
+MAVLink, bad CRCs, unknown messages and bad controls are counted, never fatal.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol, TextIO
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.airframe import Airframe, AirframeError, load_airframe
+from autopilot.geodesy import DEFAULT_HOME, Home, LocalTangentPlane, parse_home
+from autopilot.sim_link_messages import (
+    MSG_ID_ESC_STATUS,
+    MSG_ID_HIL_GPS,
+    MSG_ID_HIL_SENSOR,
+    MSG_ID_HIL_STATE_QUATERNION,
+    MSG_ID_ODOMETRY,
+    SIM_COMPID,
+    SIM_SYSID,
+    seconds_from_time_usec,
+)
+from autopilot.state import VehicleState, euler_from_quaternion
+from autopilot.transport import Endpoint, MavlinkPort, open_link, parse_endpoint
+from sitl import hil_messages as hil
+from sitl.hil_messages import ActuatorDecoder
+from sitl.sensors import BARO_RATE_HZ, GPS_RATE_HZ, MAG_RATE_HZ, SensorModel
+
+PROG = "octo-sitl"
+DEFAULT_LISTEN = "tcpin:127.0.0.1:4560"
+PROFILES = ("ideal", "realistic")
+HEARTBEAT_PERIOD_S = 1.0
+LANDED_REFRESH_USEC = 1_000_000  # EXTENDED_SYS_STATE at least once a simulated second
+STREAM_IDS = (MSG_ID_HIL_SENSOR, MSG_ID_HIL_GPS, MSG_ID_HIL_STATE_QUATERNION, MSG_ID_ODOMETRY,
+              MSG_ID_ESC_STATUS)
+
+
+class PlantLike(Protocol):
+    """What the session needs of sitl.plant.Plant."""
+
+    dt: float
+
+    def step(self, motor_commands: np.ndarray, n_steps: int = 1) -> None: ...
+    def truth(self) -> VehicleState: ...
+    def measured(self) -> VehicleState: ...
+    def reset(self) -> None: ...
+
+
+@dataclass
+class SessionConfig:
+    """Rates and mode of the exchange."""
+
+    physics_rate_hz: float = 1000.0
+    sensor_rate_hz: float = 500.0
+    lockstep: bool = True
+
+    def steps_per_exchange(self) -> int:
+        ratio = self.physics_rate_hz / self.sensor_rate_hz
+        n = int(round(ratio))
+        if n < 1 or abs(ratio - n) > 1e-9:
+            raise ValueError(f"physics rate {self.physics_rate_hz} Hz must be a whole multiple of "
+                             f"the sensor rate {self.sensor_rate_hz} Hz")
+        return n
+
+    def exchange_usec(self) -> int:
+        usec = 1e6 / self.sensor_rate_hz
+        if abs(usec - round(usec)) > 1e-6:
+            raise ValueError(f"sensor rate {self.sensor_rate_hz} Hz must give a whole number of "
+                             "microseconds per step")
+        return int(round(usec))
+
+
+@dataclass
+class SessionCounters:
+    """What the exchange did."""
+
+    exchanges: int = 0
+    physics_steps: int = 0
+    answers: int = 0
+    stale_answers: int = 0
+    rejected_commands: int = 0
+    resends: int = 0
+    heartbeats_in: int = 0
+    commands_in: int = 0
+    ignored: int = 0  # well-formed messages the simulator has no use for
+    resets: int = 0
+
+
+class SimulatorSession:
+    """Plant, sensors and the exchange state machine; no sockets, so tests can drive it.
+
+    The I/O loop calls `handle(msg)` for every message received, `pending_batch()` for the
+    messages of the step waiting to go out, and `advance()` / `step_realtime()` to move the
+    plant on.
+    """
+
+    def __init__(self, plant: PlantLike, airframe: Airframe, ltp: LocalTangentPlane,
+                 profile: str = "ideal", seed: int = 0, config: SessionConfig | None = None) -> None:
+        self.plant = plant
+        self.airframe = airframe
+        self.ltp = ltp
+        self.profile = profile
+        self.seed = seed
+        self.config = config or SessionConfig()
+        self.n_sub = self.config.steps_per_exchange()
+        self.exchange_usec = self.config.exchange_usec()
+        self.counters = SessionCounters()
+        self.decoder = ActuatorDecoder(airframe.n_rotors)
+        self.intervals = self._default_intervals()
+        self.reset_counter = 0
+        self.streaming = False
+        self._reset_exchange()
+
+    # --- set-up ---------------------------------------------------------------------
+    def _default_intervals(self) -> dict[int, int]:
+        """Stream intervals in exchanges (0 = off): every step, GPS at GPS_RATE_HZ."""
+        every = {i: 1 for i in STREAM_IDS}
+        every[MSG_ID_HIL_GPS] = max(1, int(round(self.config.sensor_rate_hz / GPS_RATE_HZ)))
+        return every
+
+    def _reset_exchange(self) -> None:
+        self.k = 0
+        self.command = np.zeros(self.airframe.n_rotors)
+        self.command_time_usec: int | None = None
+        self.answered = False
+        self.sensors = SensorModel(self.ltp, self.profile, self.seed)
+        self._batch: list[mavlink.MAVLink_message] | None = None
+        self._last_landed: bool | None = None
+        self._last_landed_usec = -LANDED_REFRESH_USEC
+        self._mag_due = self._baro_due = 0
+        self.last_truth: VehicleState | None = None
+
+    def reset(self) -> None:
+        """Vehicle back on the ground at t = 0 (a new flight; ODOMETRY reset_counter + 1)."""
+        self.plant.reset()
+        self.decoder = ActuatorDecoder(self.airframe.n_rotors)
+        self.reset_counter += 1
+        self.counters.resets += 1
+        self._reset_exchange()
+
+    @property
+    def time_usec(self) -> int:
+        """Simulated time of the current step (the one whose state goes out next)."""
+        return self.k * self.exchange_usec
+
+    def peer_lost(self) -> None:
+        """The autopilot went away: wait for the next HEARTBEAT; motors stop (ESC signal loss)."""
+        self.streaming = False
+        self.command = np.zeros(self.airframe.n_rotors)
+
+    # --- incoming -------------------------------------------------------------------
+    def handle(self, msg: mavlink.MAVLink_message) -> list[mavlink.MAVLink_message]:
+        """Absorb one message; returns replies (COMMAND_ACK) to send."""
+        msg_id = msg.get_msgId()
+        if msg_id == mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
+            self._on_actuators(msg)
+        elif msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            self.counters.heartbeats_in += 1
+            self.streaming = True
+        elif msg_id == mavlink.MAVLINK_MSG_ID_COMMAND_LONG:
+            self.counters.commands_in += 1
+            return [self._on_command(msg)]
+        else:
+            self.counters.ignored += 1
+        return []
+
+    def _on_actuators(self, msg: mavlink.MAVLink_message) -> None:
+        cmd = self.decoder.decode(msg)
+        if not cmd.valid:
+            self.counters.rejected_commands += 1
+        if self.config.lockstep:
+            if self.answered or cmd.time_usec < self.time_usec:
+                self.counters.stale_answers += 1
+                return
+            self.answered = True
+        self.counters.answers += 1
+        self.command = cmd.motors
+        if cmd.valid:
+            self.command_time_usec = self.time_usec
+
+    def _on_command(self, msg: mavlink.MAVLink_message) -> mavlink.MAVLink_command_ack_message:
+        """COMMAND_LONG: SET_MESSAGE_INTERVAL (511) for the streamed messages; others unsupported."""
+        result = mavlink.MAV_RESULT_UNSUPPORTED
+        if msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            msg_id, interval_us = int(msg.param1), msg.param2
+            if msg_id not in STREAM_IDS or not math.isfinite(interval_us):
+                result = mavlink.MAV_RESULT_DENIED
+            else:
+                if interval_us < 0:
+                    self.intervals[msg_id] = 0
+                elif interval_us == 0:
+                    self.intervals[msg_id] = self._default_intervals()[msg_id]
+                else:
+                    self.intervals[msg_id] = max(1, int(round(interval_us / self.exchange_usec)))
+                result = mavlink.MAV_RESULT_ACCEPTED
+        return mavlink.MAVLink_command_ack_message(msg.command, result, 0, 0,
+                                                   msg.get_srcSystem(), msg.get_srcComponent())
+
+    # --- outgoing -------------------------------------------------------------------
+    def _due(self, msg_id: int) -> bool:
+        every = self.intervals[msg_id]
+        return every > 0 and self.k % every == 0
+
+    def pending_batch(self) -> list[mavlink.MAVLink_message]:
+        """The messages of the current step (built once, so a resend repeats them exactly)."""
+        if self._batch is None:
+            self._batch = self._build_batch()
+        return self._batch
+
+    def _build_batch(self) -> list[mavlink.MAVLink_message]:
+        t_us = self.time_usec
+        truth = self.plant.truth()
+        estimate = self.plant.measured()  # once per step, as the in-process loop draws it
+        if not (truth.is_finite() and estimate.is_finite()):
+            raise FloatingPointError(f"plant state is not finite at t = {seconds_from_time_usec(t_us)} s")
+        self.last_truth = truth
+        out: list[mavlink.MAVLink_message] = []
+        if self._due(MSG_ID_ESC_STATUS):
+            out += hil.esc_status(truth.rotor_speeds, t_us)
+        if truth.landed != self._last_landed or t_us - self._last_landed_usec >= LANDED_REFRESH_USEC:
+            out.append(hil.extended_sys_state(truth.landed))
+            self._last_landed, self._last_landed_usec = truth.landed, t_us
+        if self._due(MSG_ID_HIL_SENSOR):
+            out.append(self._hil_sensor(truth, t_us))
+        if self._due(MSG_ID_HIL_GPS):
+            out.append(hil.hil_gps(self.sensors.gps(truth), t_us))
+        if self._due(MSG_ID_ODOMETRY):
+            out.append(hil.odometry(estimate, t_us, self.reset_counter))
+        if self._due(MSG_ID_HIL_STATE_QUATERNION):
+            out.append(hil.hil_state_quaternion(truth, t_us, self.ltp))
+        return out
+
+    def _hil_sensor(self, truth: VehicleState, t_us: int) -> mavlink.MAVLink_hil_sensor_message:
+        """HIL_SENSOR with the IMU every time, mag at MAG_RATE_HZ, baro at BARO_RATE_HZ."""
+        fields = hil.FIELDS_IMU
+        if t_us >= self._mag_due:
+            fields |= hil.FIELDS_MAG
+            self._mag_due = t_us + int(round(1e6 / MAG_RATE_HZ))
+        if t_us >= self._baro_due:
+            fields |= hil.FIELDS_BARO
+            self._baro_due = t_us + int(round(1e6 / BARO_RATE_HZ))
+        return hil.hil_sensor(self.sensors.imu(truth), t_us, fields)
+
+    # --- advancing ------------------------------------------------------------------
+    def advance(self) -> None:
+        """Lockstep: the answer for t_k is in; hold it over n physics steps and move to t_{k+1}."""
+        self.plant.step(self.command, self.n_sub)
+        self.counters.physics_steps += self.n_sub
+        self._next_exchange()
+
+    def step_realtime(self) -> bool:
+        """Real time: one physics step with the latest command; True when a new exchange begins."""
+        self.plant.step(self.command, 1)
+        self.counters.physics_steps += 1
+        if self.counters.physics_steps % self.n_sub == 0:
+            self._next_exchange()
+            return True
+        return False
+
+    def _next_exchange(self) -> None:
+        self.k += 1
+        self.counters.exchanges += 1
+        self.answered = False
+        self._batch = None
+
+    def command_age_s(self) -> float | None:
+        """Simulated time since the last valid command arrived (None before any)."""
+        if self.command_time_usec is None:
+            return None
+        return seconds_from_time_usec(self.time_usec - self.command_time_usec)
+
+
+class PlantLog:
+    """plant.csv: the plant's truth at every exchange, in the time series' column names.
+
+    Columns t, x..r and w1..wN as TIMESERIES_COLUMNS names them, then the applied commands
+    u1..uN and `landed`; numbers as `%.12g` like the time series.
+    """
+
+    def __init__(self, path: Path, n_rotors: int) -> None:
+        self.fh: TextIO = path.open("w", encoding="ascii", newline="\n")
+        names = ["t", "x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q", "r",
+                 *(f"w{i + 1}" for i in range(n_rotors)), *(f"u{i + 1}" for i in range(n_rotors)), "landed"]
+        self.fh.write(",".join(names) + "\n")
+        self.row_format = ",".join(["%.12g"] * len(names)) + "\n"
+
+    def write(self, t: float, truth: VehicleState, command: np.ndarray) -> None:
+        row = (t, *truth.position_ned, *truth.velocity_ned, *euler_from_quaternion(truth.quaternion),
+               *truth.body_rates, *truth.rotor_speeds, *command, float(truth.landed))
+        self.fh.write(self.row_format % row)
+
+    def close(self) -> None:
+        self.fh.close()
+
+
+@dataclass
+class ServerOptions:
+    """Everything `octo-sitl` takes from its command line."""
+
+    listen: Endpoint
+    airframe_path: str | None = None
+    profile: str = "ideal"
+    seed: int = 0
+    mass_scale: float = 1.0
+    rate_hz: float = 1000.0
+    sensor_rate_hz: float = 500.0
+    home: Home = DEFAULT_HOME
+    realtime: bool = False
+    speed: float = 1.0
+    reset_on_connect: bool = False
+    log_path: str | None = None
+    status_interval_s: float = 5.0
+    resend_timeout_s: float = 0.5
+
+
+class SimulatorServer:
+    """The I/O loop around a SimulatorSession: link, clocks, heartbeats, status, log."""
+
+    def __init__(self, session: SimulatorSession, port: MavlinkPort, options: ServerOptions,
+                 log: PlantLog | None = None, out: TextIO = sys.stderr) -> None:
+        self.session = session
+        self.port = port
+        self.options = options
+        self.log = log
+        self.out = out
+        self.running = True
+        self._generation = port.link.generation
+        self._was_connected = port.link.connected
+        self._next_heartbeat = 0.0
+        self._next_status = time.monotonic() + options.status_interval_s
+        self._status_wall, self._status_t = time.monotonic(), 0.0
+        self._sent_at = 0.0
+        self._batch_sent = False
+        self._logged_k = -1
+
+    def stop(self, *_: object) -> None:
+        self.running = False
+
+    # --- pieces of one loop pass ----------------------------------------------------
+    def _heartbeat(self, now: float) -> None:
+        if now >= self._next_heartbeat and self.port.link.connected:
+            self.port.send(mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                mavlink.MAV_STATE_ACTIVE, 3))
+            self._next_heartbeat = now + HEARTBEAT_PERIOD_S
+
+    def _watch_connection(self) -> None:
+        link = self.port.link
+        if link.generation != self._generation:
+            self._generation = link.generation
+            self.session.peer_lost()
+            if self.options.reset_on_connect and self.session.counters.exchanges > 0:
+                self.session.reset()
+            self._batch_sent = False
+            self._next_heartbeat = 0.0
+            self.print(f"autopilot connected ({link.describe()})")
+        elif self._was_connected and not link.connected:
+            self.session.peer_lost()
+            self._batch_sent = False
+            self.print("autopilot disconnected; waiting for the next one")
+        self._was_connected = link.connected
+
+    def _receive(self, timeout_s: float) -> None:
+        msgs = self.port.receive(timeout_s)
+        self._watch_connection()  # before handling: a new peer's first HEARTBEAT must count
+        for msg in msgs:
+            replies = self.session.handle(msg)
+            if replies:
+                self.port.send(*replies)
+
+    def _send_pending(self, now: float) -> None:
+        self.port.send(*self.session.pending_batch())
+        self._sent_at = now
+        self._batch_sent = True
+
+    def _log_step(self) -> None:
+        """plant.csv row for the current step: truth at t_k and the command held from t_k."""
+        s = self.session
+        if self.log is not None and self._logged_k != s.k and s.last_truth is not None:
+            self.log.write(seconds_from_time_usec(s.time_usec), s.last_truth, s.command)
+            self._logged_k = s.k
+
+    def status_line(self) -> str:
+        """Simulated time, real-time factor since the last line, traffic, errors, command age."""
+        s, c, lc = self.session, self.session.counters, self.port.counters
+        now, t = time.monotonic(), seconds_from_time_usec(s.time_usec)
+        rtf = (t - self._status_t) / (now - self._status_wall) if now > self._status_wall else 0.0
+        self._status_t, self._status_wall = t, now
+        age = s.command_age_s()
+        return (f"t={t:.3f} s rtf={rtf:.2f}x in={lc.messages_in} out={lc.messages_out} "
+                f"answers={c.answers} stale={c.stale_answers} rejected={c.rejected_commands} "
+                f"resends={c.resends} dropped={lc.send_dropped} garbage={lc.garbage_bytes}B "
+                f"bad_crc={lc.bad_crc} bad_frames={lc.bad_frames} unknown={lc.unknown} "
+                f"cmd_age={'-' if age is None else f'{age * 1e3:.0f} ms'}")
+
+    def print(self, text: str) -> None:
+        print(f"{PROG}: {text}", file=self.out, flush=True)
+
+    def _status(self, now: float) -> None:
+        if now >= self._next_status:
+            self.print(self.status_line())
+            self._next_status = now + self.options.status_interval_s
+
+    # --- the loops ------------------------------------------------------------------
+    def run(self) -> None:
+        """Serve until stop() (a signal handler calls it)."""
+        try:
+            if self.options.realtime:
+                self._run_realtime()
+            else:
+                self._run_lockstep()
+        finally:
+            if self.log is not None:
+                self.log.close()
+            self.print("stopped; " + self.status_line())
+
+    def _run_lockstep(self) -> None:
+        s = self.session
+        while self.running:
+            now = time.monotonic()
+            self._heartbeat(now)
+            self._status(now)
+            if s.streaming:
+                if not self._batch_sent:
+                    self._send_pending(now)
+                elif now - self._sent_at > self.options.resend_timeout_s:
+                    s.counters.resends += 1
+                    self._send_pending(now)
+            self._receive(0.05 if not s.streaming else min(0.05, self.options.resend_timeout_s))
+            if s.streaming and s.answered:
+                self._log_step()
+                s.advance()
+                self._batch_sent = False
+
+    def _run_realtime(self) -> None:
+        s = self.session
+        step_s = 1.0 / (self.options.rate_hz * self.options.speed)
+        next_step: float | None = None
+        while self.running:
+            now = time.monotonic()
+            self._heartbeat(now)
+            self._status(now)
+            if s.streaming and next_step is None:  # simulated time starts with the first autopilot
+                next_step = now
+                self._send_pending(now)
+                self._log_step()
+            if next_step is not None:
+                behind = 0
+                while now >= next_step and behind < 10 * s.n_sub:
+                    if s.step_realtime() and s.streaming:
+                        self._send_pending(now)
+                        self._log_step()
+                    next_step += step_s
+                    behind += 1
+                if now - next_step > 0.1:  # fell far behind (machine stalled): do not try to catch up
+                    next_step = now
+                timeout = max(0.0, next_step - time.monotonic())
+            else:
+                timeout = 0.05
+            self._receive(min(timeout, 0.05))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description=(
+        "Coaxial octorotor SITL plant behind a PX4-style simulator MAVLink link "
+        "(HIL_SENSOR, HIL_GPS, HIL_STATE_QUATERNION, ODOMETRY out; HIL_ACTUATOR_CONTROLS in)."))
+    p.add_argument("--listen", default=DEFAULT_LISTEN, metavar="CONN",
+                   help="where to serve: HOST:PORT or tcpin:HOST:PORT (TCP), udpin:HOST:PORT, "
+                        "udp:HOST:PORT, serial:DEVICE:BAUD (default: %(default)s; port 0 picks a free one)")
+    p.add_argument("--airframe", metavar="PATH", default=None,
+                   help="airframe TOML (default: the packaged paper airframe)")
+    p.add_argument("--profile", choices=PROFILES, default="ideal", help="plant profile (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="random seed of noise (default: %(default)s)")
+    p.add_argument("--mass-scale", type=float, default=1.0, metavar="F",
+                   help="plant mass times F, unknown to the autopilot (default: %(default)s)")
+    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
+                   help="physics rate (default: %(default)g)")
+    p.add_argument("--sensor-rate", type=float, default=500.0, metavar="HZ",
+                   help="state/sensor messages per simulated second, one exchange each; must divide "
+                        "--rate (default: %(default)g, the controller's rate)")
+    p.add_argument("--home", default=None, metavar="LAT,LON,ALT",
+                   help=f"home position, deg, deg, m AMSL (default: {DEFAULT_HOME.lat_deg},"
+                        f"{DEFAULT_HOME.lon_deg},{DEFAULT_HOME.alt_m})")
+    p.add_argument("--realtime", action="store_true", help="pace by the wall clock instead of lockstep")
+    p.add_argument("--speed", type=float, default=1.0, metavar="F",
+                   help="with --realtime: run F times faster than real time (default: %(default)s)")
+    p.add_argument("--reset-on-connect", action="store_true",
+                   help="put the vehicle back on the ground at t = 0 for every new connection")
+    p.add_argument("--log", metavar="FILE", default=None, help="write the plant's truth (plant.csv)")
+    p.add_argument("--status-interval", type=float, default=5.0, metavar="S",
+                   help="seconds between status lines (default: %(default)s)")
+    p.add_argument("--resend-timeout", type=float, default=0.5, metavar="S",
+                   help="lockstep: resend the pending step after S s without an answer (default: %(default)s)")
+    return p
+
+
+def options_from_args(args: argparse.Namespace) -> ServerOptions:
+    """Validate parsed arguments into ServerOptions (ValueError names the bad one)."""
+    for name in ("mass_scale", "rate", "sensor_rate", "speed", "status_interval", "resend_timeout"):
+        value = getattr(args, name)
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"--{name.replace('_', '-')} must be a positive number, got {value}")
+    return ServerOptions(
+        listen=parse_endpoint(args.listen, default_scheme="tcpin"),
+        airframe_path=args.airframe, profile=args.profile, seed=args.seed,
+        mass_scale=args.mass_scale, rate_hz=args.rate, sensor_rate_hz=args.sensor_rate,
+        home=parse_home(args.home) if args.home else DEFAULT_HOME,
+        realtime=args.realtime, speed=args.speed, reset_on_connect=args.reset_on_connect,
+        log_path=args.log, status_interval_s=args.status_interval, resend_timeout_s=args.resend_timeout)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of octo-sitl; returns the exit code (2: bad options, 3: plant failure)."""
+    args = build_parser().parse_args(argv)
+    try:
+        opts = options_from_args(args)
+        airframe = load_airframe(opts.airframe_path)
+        config = SessionConfig(opts.rate_hz, opts.sensor_rate_hz, lockstep=not opts.realtime)
+        config.steps_per_exchange()
+        config.exchange_usec()
+    except (ValueError, AirframeError) as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    from sitl.plant import Plant
+
+    plant = Plant(airframe, profile=opts.profile, seed=opts.seed, mass_scale=opts.mass_scale,
+                  rate_hz=opts.rate_hz)
+    session = SimulatorSession(plant, airframe, LocalTangentPlane(opts.home), opts.profile, opts.seed, config)
+    try:
+        link = open_link(opts.listen)
+    except OSError as exc:
+        print(f"{PROG}: error: cannot open {opts.listen}: {exc}", file=sys.stderr)
+        return 2
+    port = MavlinkPort(link, SIM_SYSID, SIM_COMPID)
+    log = PlantLog(Path(opts.log_path), airframe.n_rotors) if opts.log_path else None
+    server = SimulatorServer(session, port, opts, log)
+    signal.signal(signal.SIGINT, server.stop)
+    signal.signal(signal.SIGTERM, server.stop)
+    mode = f"real time x{opts.speed:g}" if opts.realtime else "lockstep"
+    # The first stdout line names the address actually bound (useful with port 0).
+    print(f"{PROG}: listening on {link.describe()} ({mode}, physics {opts.rate_hz:g} Hz, "
+          f"sensors {opts.sensor_rate_hz:g} Hz, profile {opts.profile}, airframe {airframe.name})", flush=True)
+    try:
+        server.run()
+    except FloatingPointError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 3
+    finally:
+        port.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

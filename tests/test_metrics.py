@@ -1,0 +1,215 @@
+"""Metrics from synthetic signals whose answers are known in closed form."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from gcs_tools.runs.metrics import compute_metrics, write_metrics
+from gcs_tools.runs.timeseries import TIMESERIES_COLUMNS
+
+DT = 1e-3
+T_MAX = 9.8
+
+
+def base_columns(duration: float = 20.0) -> dict[str, np.ndarray]:
+    """All contract columns, at rest on target (zero error), hover thrust 4 N."""
+    t = np.arange(int(round(duration / DT)) + 1) * DT
+    c = {name: np.zeros_like(t) for name in TIMESERIES_COLUMNS}
+    c["t"] = t
+    for i in range(1, 9):
+        c[f"T{i}"] = np.full_like(t, 4.0)
+    return c
+
+
+def metrics(c: dict[str, np.ndarray], case: str = "step", **kw: object) -> dict:
+    args = dict(case=case, profile="ideal", wall_seconds=0.5, thrust_min_N=0.0, thrust_max_N=T_MAX)
+    args.update(kw)
+    return compute_metrics(c, **args)
+
+
+def second_order_step(t: np.ndarray, zeta: float, wn: float) -> np.ndarray:
+    """Unit step response of wn² / (s² + 2 zeta wn s + wn²), underdamped."""
+    wd = wn * math.sqrt(1 - zeta**2)
+    return 1 - np.exp(-zeta * wn * t) / math.sqrt(1 - zeta**2) * np.sin(wd * t + math.acos(zeta))
+
+
+def test_first_order_step_settles_at_tau_ln50_in_every_channel() -> None:
+    tau = 0.7
+    c = base_columns()
+    t = c["t"]
+    approach = 1 - np.exp(-t / tau)
+    c["x_ref"][:] = 1.0
+    c["x"] = approach
+    c["y_ref"][:] = -2.0  # a step downwards
+    c["y"] = -2.0 * approach
+    c["z_ref"][:] = -3.0  # altitude 3 m (NED z down)
+    c["z"] = -3.0 * approach
+    c["yaw_ref"][:] = 1.0
+    c["yaw"] = approach
+    m = metrics(c)
+    for ch in ("x", "y", "z", "yaw"):
+        assert m["channels"][ch]["kind"] == "step"
+        assert m[f"{ch}_settling_time_s"] == pytest.approx(tau * math.log(50), abs=1e-5)
+        assert m[f"{ch}_overshoot_pct"] == 0.0
+        assert m[f"{ch}_settling_time_s"] == m["channels"][ch]["settling_time_s"]
+    # steady-state error: mean of step * exp(-t/tau) over the last second
+    last = t >= t[-1] - 1.0
+    assert m["y_steady_state_error"] == pytest.approx(2.0 * np.mean(np.exp(-t[last] / tau)), rel=1e-9)
+    assert m["z_final_abs_error"] == pytest.approx(3.0 * math.exp(-t[-1] / tau), rel=1e-9)
+
+
+@pytest.mark.parametrize("zeta", [0.3, 0.5, 0.7])
+def test_second_order_overshoot_matches_closed_form(zeta: float) -> None:
+    c = base_columns()
+    y = second_order_step(c["t"], zeta, wn=4.0)
+    c["x_ref"][:] = 2.0
+    c["x"] = 2.0 * y
+    c["z_ref"][:] = -2.0  # same shape in altitude
+    c["z"] = -2.0 * y
+    c["yaw_ref"][:] = -0.5  # a negative step: overshoot is below the reference
+    c["yaw"] = -0.5 * y
+    expected = 100 * math.exp(-zeta * math.pi / math.sqrt(1 - zeta**2))
+    m = metrics(c)
+    for ch in ("x", "z", "yaw"):
+        assert m[f"{ch}_overshoot_pct"] == pytest.approx(expected, abs=1e-3)
+        ts = m[f"{ch}_settling_time_s"]
+        # the last time the error leaves the 2 % band: inside from then on, outside just before
+        err = np.abs(y - 1.0)
+        after = c["t"] > ts + 2 * DT
+        assert np.all(err[after] <= 0.02)
+        assert np.any(err[(c["t"] < ts) & (c["t"] > ts - 0.05)] > 0.02)
+
+
+def test_step_applied_later_is_timed_from_the_step() -> None:
+    tau, t0 = 0.5, 2.0
+    c = base_columns()
+    t = c["t"]
+    after = t >= t0
+    c["x_ref"][after] = 1.0
+    c["x"][after] = 1 - np.exp(-(t[after] - t0) / tau)
+    m = metrics(c)
+    assert m["channels"]["x"]["step_start_s"] == pytest.approx(t0)
+    assert m["x_settling_time_s"] == pytest.approx(tau * math.log(50), abs=1e-5)
+
+
+def test_never_settling_channel_gives_null_and_valid_json(tmp_path) -> None:
+    c = base_columns()
+    c["x_ref"][:] = 1.0
+    c["x"] = 1.0 - np.exp(-c["t"]) + 0.1 * np.sin(2 * np.pi * c["t"])  # keeps oscillating ±10 %
+    c["y"][-50:] = np.nan  # a broken tail: undefined, not zero
+    m = metrics(c)
+    assert m["x_settling_time_s"] is None
+    path = write_metrics(tmp_path / "metrics.json", m)
+    loaded = json.loads(path.read_text())  # strict JSON: no NaN tokens
+    assert loaded["x_settling_time_s"] is None
+    assert loaded["channels"]["x"]["settling_time_s"] is None
+    assert loaded["y_steady_state_error"] is None
+    assert loaded["y_settling_time_s"] is None
+    assert "NaN" not in path.read_text()
+
+
+def test_yaw_error_is_wrapped_across_pi() -> None:
+    tau = 0.4
+    c = base_columns()
+    t = c["t"]
+    # from 3.5 rad (printed as 3.5 - 2 pi) down to 3.0 rad: a 0.5 rad step, not 5.8 rad
+    raw = 3.0 + 0.5 * np.exp(-t / tau)
+    c["yaw"] = (raw + np.pi) % (2 * np.pi) - np.pi
+    c["yaw_ref"][:] = 3.0
+    m = metrics(c)
+    assert m["max_yaw_error_rad"] == pytest.approx(0.5, abs=1e-9)
+    assert m["channels"]["yaw"]["scale"] == pytest.approx(0.5, abs=1e-9)
+    assert m["yaw_settling_time_s"] == pytest.approx(tau * math.log(50), abs=1e-5)
+    assert m["yaw_final_abs_error"] < 1e-12
+
+
+def test_tracking_and_regulation_channels() -> None:
+    tau = 1.2
+    c = base_columns(40.0)
+    t = c["t"]
+    w = 2 * np.pi / 10
+    c["x_ref"] = 0.25 * np.sin(w * t)
+    c["x"] = c["x_ref"] + 0.1 * np.exp(-t / tau)
+    c["yaw"] = 2e-4 * np.sin(t)  # yaw ref stays 0
+    m = metrics(c, case="circle")
+    x = m["channels"]["x"]
+    assert x["kind"] == "tracking"
+    assert x["band"] == pytest.approx(0.02 * 0.5, rel=1e-6)  # 2 % of the peak-to-peak
+    assert x["settling_time_s"] == pytest.approx(tau * math.log(10), abs=1e-5)
+    assert x["overshoot_pct"] == pytest.approx(100 * 0.1 / 0.5, rel=1e-6)
+    yaw = m["channels"]["yaw"]
+    assert yaw["kind"] == "regulation"
+    assert yaw["band"] == pytest.approx(1e-3)
+    assert yaw["settling_time_s"] == 0.0
+    assert yaw["overshoot_pct"] == pytest.approx(100 * 2e-4 / 0.05, rel=1e-3)
+    assert m["max_yaw_error_rad"] == pytest.approx(2e-4, rel=1e-3)
+
+
+def test_rms_position_error_uses_the_settle_window() -> None:
+    c = base_columns()
+    t = c["t"]
+    late = t >= 10.0
+    c["x"][~late] = 5.0  # large error before the window: ignored
+    c["x"][late] = 3e-3
+    c["z"][late] = -4e-3
+    assert metrics(c)["rms_position_error_m"] == pytest.approx(5e-3, rel=1e-9)
+    assert metrics(c)["settle_window_start_s"] == 10.0
+    assert metrics(c, case="circle")["settle_window_start_s"] == 15.0
+    assert metrics(c, settle_window_start_s=5.0)["rms_position_error_m"] > 1.0
+    assert metrics(c, settle_window_start_s=25.0)["rms_position_error_m"] is None
+    with pytest.raises(ValueError, match="settle_window_start_s"):
+        metrics(c, case="hover")
+
+
+def test_chatter_of_a_square_wave_counts_the_last_half_only() -> None:
+    c = base_columns()
+    n = len(c["t"])
+    k = np.arange(n)
+    rng = np.random.default_rng(1)
+    for i in range(1, 9):
+        thrust = 4.0 + 0.05 * (-1.0) ** (k // 2)  # period of 4 steps: a 0.1 N jump every 2 steps
+        thrust[: n // 2] = 4.0 + rng.normal(0.0, 1.0, n // 2)  # loud first half, not counted
+        c[f"T{i}"] = thrust
+    m = metrics(c)
+    assert m["chatter_N"] == pytest.approx(0.1 / 2, rel=1e-3)
+    c_const = base_columns()
+    assert metrics(c_const)["chatter_N"] == 0.0
+
+
+def test_saturated_fraction_and_thrust_range() -> None:
+    c = base_columns()
+    n = len(c["t"])
+    c["T1"][: n // 4] = T_MAX  # at the top limit
+    c["T3"][n // 4: n // 4 + n // 10] = 0.0  # at the bottom limit
+    c["T5"][n // 2: n // 2 + n // 20] = T_MAX * (1 - 0.5e-6)  # within the 1e-6 tolerance
+    c["T6"][-n // 20:] = T_MAX * (1 - 5e-6)  # close, but not saturated
+    m = metrics(c)
+    assert m["saturated_fraction"] == (n // 4 + n // 10 + n // 20) / n
+    assert m["thrust_max_N"] == T_MAX
+    assert m["thrust_min_N"] == 0.0
+    assert m["thrust_limit_max_N"] == T_MAX
+
+
+def test_tilt_attitude_timing_and_real_time_factor() -> None:
+    c = base_columns(10.0)
+    c["roll"][5000] = 0.3
+    c["pitch"][5000] = -0.4
+    c["roll"][-1] = -0.002
+    c["pitch"][-1] = 0.001
+    m = metrics(c, wall_seconds=0.25)
+    assert m["max_tilt_deg"] == pytest.approx(math.degrees(math.acos(math.cos(0.3) * math.cos(0.4))))
+    assert m["final_abs_roll_rad"] == pytest.approx(0.002)
+    assert m["final_abs_pitch_rad"] == pytest.approx(0.001)
+    assert m["sim_seconds"] == pytest.approx(10.0)
+    assert m["real_time_factor"] == pytest.approx(40.0)
+    assert metrics(c, wall_seconds=0.0)["real_time_factor"] is None
+    assert m["case"] == "step" and m["profile"] == "ideal"
+
+
+def test_too_short_series_is_an_error() -> None:
+    c = {k: v[:1] for k, v in base_columns().items()}
+    with pytest.raises(ValueError, match="two samples"):
+        metrics(c)
