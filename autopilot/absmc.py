@@ -63,7 +63,7 @@ MAX_POSITION_M = 1.0e4
 MAX_SPEED_M_S = 100.0
 MAX_RATE_RAD_S = 50.0
 MAX_ACCEL_M_S2 = 100.0
-LMA_HISTORY = 64
+LMA_HISTORY = 256
 
 
 def output_layout(n: int) -> dict[str, slice]:

@@ -46,7 +46,7 @@ class Gains:
     lma_lambda: float = 0.1          # LM damping λ (eq. 47: λ = 0.1)
     lma_rate: float = 10.0           # 1/s: γ change per second for a unit LM step
     lma_leak: float = 0.5            # 1/s: pull of γ back to its nominal value
-    lma_window: int = 20             # q samples of the sliding variable in the LM cost
+    lma_window: int = 250            # q samples of the sliding variable in the LM cost (0.5 s at 500 Hz)
     s_norm: tuple[float, ...] = _six(0.1, 0.1, 0.2, 0.2, 0.1, 0.2)   # sliding-variable scale per channel
     s_gate: tuple[float, ...] = _six(0.5, 0.5, 2.0, 2.0, 0.5, 1.0)   # no adaptation beyond |s| (reaching phase)
     nullspace_tau_s: float = 0.1     # decay of the allocation's null-space part back to the min-norm split

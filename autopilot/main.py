@@ -71,6 +71,11 @@ def build_parser() -> argparse.ArgumentParser:
                         f"{DEFAULT_HOME.lat_deg},{DEFAULT_HOME.lon_deg},{DEFAULT_HOME.alt_m})")
     p.add_argument("--log", metavar="FILE", default=None,
                    help="write the flight's time series (timeseries.csv format) on exit")
+    p.add_argument("--all-streams", dest="trim_streams", action="store_false",
+                   help="keep every simulator stream (default: once ODOMETRY arrives, ask the simulator "
+                        "with SET_MESSAGE_INTERVAL to stop HIL_SENSOR and HIL_STATE_QUATERNION, unused here)")
+    p.add_argument("--spin-us", type=float, default=300.0, metavar="US",
+                   help="lockstep: poll the link this long before sleeping in select() (default: %(default)g; 0 = never spin)")
     p.add_argument("--connect-timeout", type=float, default=None, metavar="S",
                    help="give up if the simulator cannot be reached for S seconds (default: keep trying)")
     return p
@@ -113,7 +118,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         log(f"error: cannot open {endpoint}: {exc}")
         return 1
     port = MavlinkPort(link, AUTOPILOT_SYSID, AUTOPILOT_COMPID)
-    kwargs = dict(duration_s=args.duration, log=log, connect_timeout_s=args.connect_timeout)
+    kwargs = dict(duration_s=args.duration, log=log, connect_timeout_s=args.connect_timeout,
+                  trim_streams=args.trim_streams, spin_s=args.spin_us * 1e-6)
     runner: LinkRunner = (RealtimeRunner(loop, port, decoder, speed=args.speed, **kwargs) if args.realtime
                           else LockstepRunner(loop, port, decoder, **kwargs))
     signal.signal(signal.SIGINT, runner.stop)

@@ -16,6 +16,7 @@ loop can repeat its answer instead of running the controller twice for one insta
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -48,14 +49,13 @@ _VELOCITY_NED_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_FRD
 _POSE_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED,)
 
 
-def quaternion_to_rotation(q: np.ndarray) -> np.ndarray:
-    """Body(FRD) -> NED rotation matrix of a unit quaternion [w, x, y, z]."""
+def body_to_ned(q: Sequence[float], v: Sequence[float]) -> tuple[float, float, float]:
+    """Rotate a body FRD vector into NED: R(q) v for a unit quaternion [w, x, y, z]."""
     w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    vx, vy, vz = v
+    return ((1 - 2 * (y * y + z * z)) * vx + 2 * (x * y - w * z) * vy + 2 * (x * z + w * y) * vz,
+            2 * (x * y + w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z - w * x) * vz,
+            2 * (x * z - w * y) * vx + 2 * (y * z + w * x) * vy + (1 - 2 * (x * x + y * y)) * vz)
 
 
 @dataclass
@@ -98,18 +98,26 @@ class RejectedState(Exception):
         self.kind = kind
 
 
-def check_state(state: VehicleState) -> None:
-    """Raise RejectedState unless the state is finite and plausible."""
-    if not state.is_finite():
-        raise RejectedState("nonfinite", "non-finite field")
-    norm = float(np.linalg.norm(state.quaternion))
+def unit_quaternion(q: Sequence[float]) -> list[float]:
+    """The quaternion normalised; RejectedState if it is non-finite or far from unit length."""
+    if not all(map(math.isfinite, q)):
+        raise RejectedState("nonfinite", "non-finite quaternion")
+    norm = math.sqrt(sum(c * c for c in q))
     if abs(norm - 1.0) > MAX_QUATERNION_NORM_ERROR:
         raise RejectedState("implausible", f"quaternion norm {norm:.4f}")
-    if float(np.linalg.norm(state.position_ned)) > MAX_POSITION_M:
+    return [c / norm for c in q]
+
+
+def check_state(position: Sequence[float], velocity: Sequence[float], rates: Sequence[float]) -> None:
+    """Raise RejectedState unless position (m, NED), velocity (m/s) and body rates (rad/s) are
+    finite and plausible for a multirotor near home."""
+    if not all(map(math.isfinite, (*position, *velocity, *rates))):
+        raise RejectedState("nonfinite", "non-finite field")
+    if math.sqrt(sum(c * c for c in position)) > MAX_POSITION_M:
         raise RejectedState("implausible", "position too far from home")
-    if float(np.linalg.norm(state.velocity_ned)) > MAX_SPEED_M_S:
+    if math.sqrt(sum(c * c for c in velocity)) > MAX_SPEED_M_S:
         raise RejectedState("implausible", "speed out of range")
-    if float(np.max(np.abs(state.body_rates))) > MAX_BODY_RATE_RAD_S:
+    if max(map(abs, rates)) > MAX_BODY_RATE_RAD_S:
         raise RejectedState("implausible", "body rate out of range")
 
 
@@ -172,7 +180,6 @@ class StateDecoder:
             return self._reject(time_usec, source, "stale", "time_usec went backwards")
         try:
             state = build(msg)
-            check_state(state)
         except RejectedState as exc:
             return self._reject(time_usec, source, exc.kind, str(exc))
         if source == "ODOMETRY":
@@ -185,41 +192,35 @@ class StateDecoder:
         self.last_time_usec = time_usec
         return StateSample(time_usec, state, source, duplicate)
 
-    def _state(self, t: float, pos, vel, q, rates) -> VehicleState:
-        return VehicleState(t=t, position_ned=pos, velocity_ned=vel, quaternion=q, body_rates=rates,
-                            accel_body=self.accel_body.copy(), rotor_speeds=self.rotor_speeds.copy(),
-                            landed=self.landed)
-
-    @staticmethod
-    def _quaternion(values) -> np.ndarray:
-        q = np.array(values, dtype=float)
-        norm = float(np.linalg.norm(q))
-        if not math.isfinite(norm):
-            raise RejectedState("nonfinite", "non-finite quaternion")
-        if abs(norm - 1.0) > MAX_QUATERNION_NORM_ERROR:
-            raise RejectedState("implausible", f"quaternion norm {norm:.4f}")
-        return q / norm
+    def _state(self, time_usec: int, pos: Sequence[float], vel: Sequence[float], q: Sequence[float],
+               rates: Sequence[float]) -> VehicleState:
+        check_state(pos, vel, rates)
+        return VehicleState(t=time_usec / 1e6, position_ned=np.array(pos, dtype=float),
+                            velocity_ned=np.array(vel, dtype=float), quaternion=np.array(q, dtype=float),
+                            body_rates=np.array(rates, dtype=float), accel_body=self.accel_body,
+                            rotor_speeds=self.rotor_speeds, landed=self.landed)
 
     def _from_odometry(self, msg: mavlink.MAVLink_message) -> VehicleState:
         if msg.frame_id not in _POSE_FRAMES:
             raise RejectedState("frame", f"ODOMETRY frame_id {msg.frame_id} unsupported")
-        q = self._quaternion(msg.q)
-        v = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
+        q = unit_quaternion(msg.q)
+        v = (msg.vx, msg.vy, msg.vz)
         if msg.child_frame_id == mavlink.MAV_FRAME_BODY_FRD:
-            v = quaternion_to_rotation(q) @ v
+            if not all(map(math.isfinite, v)):
+                raise RejectedState("nonfinite", "non-finite field")
+            v = body_to_ned(q, v)
         elif msg.child_frame_id not in _VELOCITY_NED_FRAMES:
             raise RejectedState("frame", f"ODOMETRY child_frame_id {msg.child_frame_id} unsupported")
-        return self._state(msg.time_usec / 1e6, np.array([msg.x, msg.y, msg.z], dtype=float), v, q,
-                           np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], dtype=float))
+        return self._state(msg.time_usec, (msg.x, msg.y, msg.z), v, q,
+                           (msg.rollspeed, msg.pitchspeed, msg.yawspeed))
 
     def _from_hil_state_quaternion(self, msg: mavlink.MAVLink_message) -> VehicleState:
-        q = self._quaternion(msg.attitude_quaternion)
+        q = unit_quaternion(msg.attitude_quaternion)
         if not (-90e7 <= msg.lat <= 90e7 and -180e7 <= msg.lon <= 180e7):
             raise RejectedState("implausible", "latitude/longitude out of range")
-        pos = self.ltp.geodetic_to_ned(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
-        vel = np.array([msg.vx, msg.vy, msg.vz], dtype=float) * 0.01
-        return self._state(msg.time_usec / 1e6, pos, vel, q,
-                           np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], dtype=float))
+        pos = self.ltp.geodetic_to_ned(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3).tolist()
+        vel = (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01)
+        return self._state(msg.time_usec, pos, vel, q, (msg.rollspeed, msg.pitchspeed, msg.yawspeed))
 
 
 def actuator_controls(time_usec: int, motors: np.ndarray, armed: bool,

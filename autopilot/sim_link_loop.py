@@ -35,6 +35,7 @@ from autopilot.airframe import Airframe
 from autopilot.loop_stats import LoopStats
 from autopilot.references import HoldReference, Trajectory
 from autopilot.sim_link import StateDecoder, StateSample, actuator_controls
+from autopilot.sim_link_messages import MSG_ID_HIL_SENSOR, MSG_ID_HIL_STATE_QUATERNION, SIM_COMPID, SIM_SYSID
 from autopilot.state import VehicleState, euler_from_quaternions
 from autopilot.transport import MavlinkPort, TcpClientLink
 
@@ -42,6 +43,7 @@ STALE_AFTER_S = 0.100
 FAILSAFE_HOLD_S = 0.050
 MAX_DT_FACTOR = 4.0
 HEARTBEAT_PERIOD_S = 1.0
+UNUSED_STREAMS = (MSG_ID_HIL_SENSOR, MSG_ID_HIL_STATE_QUATERNION)
 
 
 def hover_command(airframe: Airframe) -> np.ndarray:
@@ -230,8 +232,12 @@ class LinkRunner:
 
     def __init__(self, loop: FlightLoop, port: MavlinkPort, decoder: StateDecoder,
                  duration_s: float | None = None, log: Callable[[str], None] = print,
-                 connect_timeout_s: float | None = None) -> None:
+                 connect_timeout_s: float | None = None, trim_streams: bool = True,
+                 spin_s: float = 0.0) -> None:
         self.loop = loop
+        self.trim_streams = trim_streams
+        self.spin_s = spin_s
+        self._streams_trimmed = False
         self.port = port
         self.decoder = decoder
         self.duration_s = duration_s
@@ -270,6 +276,7 @@ class LinkRunner:
             self._generation = link.generation
             self.decoder.reset_time()
             self._last_answer = None
+            self._streams_trimmed = False
             self.loop.stats.restart_period()
             self._next_heartbeat = 0.0
         self._heartbeat(time.monotonic())
@@ -279,6 +286,21 @@ class LinkRunner:
         if now >= self._next_heartbeat:
             self.port.send(heartbeat(self.loop.armed))
             self._next_heartbeat = now + HEARTBEAT_PERIOD_S
+
+    def _trim_streams(self, sample: StateSample) -> None:
+        """Once ODOMETRY is seen, ask the simulator to stop what this autopilot never reads.
+
+        SET_MESSAGE_INTERVAL (COMMAND_LONG 511, interval -1 = off) for HIL_SENSOR and
+        HIL_STATE_QUATERNION: the ABSMC flies on ODOMETRY and has no estimator for raw
+        sensors, and decoding them would cost a third of the exchange. Only after an
+        ODOMETRY has arrived, so that a plant speaking only HIL_STATE_QUATERNION keeps it.
+        """
+        if not self.trim_streams or self._streams_trimmed or sample.source != "ODOMETRY":
+            return
+        self._streams_trimmed = True
+        self.port.send(*(mavlink.MAVLink_command_long_message(
+            SIM_SYSID, SIM_COMPID, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, float(msg_id), -1.0,
+            0.0, 0.0, 0.0, 0.0, 0.0) for msg_id in UNUSED_STREAMS))
 
     def _done(self, t_rel: float) -> bool:
         return self.duration_s is not None and t_rel >= self.duration_s - 1e-9
@@ -291,7 +313,7 @@ class LockstepRunner(LinkRunner):
         while self.running and not self.finished:
             if not self._connect():
                 return
-            msgs = self.port.receive(0.1)
+            msgs = self.port.receive(0.1, self.spin_s)
             self._heartbeat(time.monotonic())
             for msg in msgs:
                 wall0 = time.perf_counter()
@@ -325,6 +347,7 @@ class LockstepRunner(LinkRunner):
         assert sample.state is not None
         result = loop.control(t, sample.state, wall0)
         self._answer(sample.time_usec, result)
+        self._trim_streams(sample)
         if self._done(loop.elapsed(t)):
             self.finished = True
 
@@ -389,6 +412,7 @@ class RealtimeRunner(LinkRunner):
                 self._bad = sample.rejected != "stale" or self._bad
                 continue
             self.loop.stats.state_received()
+            self._trim_streams(sample)
             self._latest, self._latest_at = sample, time.monotonic()
             self._bad = False
             self._fresh = True

@@ -470,17 +470,25 @@ class MavlinkPort:
             out.append(msg)
         return out
 
-    def receive(self, timeout_s: float) -> list[mavlink.MAVLink_message]:
-        """Wait up to `timeout_s` for input, then return every good message that arrived."""
-        fds = self.link.filenos()
-        if fds and timeout_s > 0:
-            try:
-                select.select(fds, [], [], timeout_s)
-            except InterruptedError:
-                return []
-        elif timeout_s > 0:
-            time.sleep(timeout_s)
+    def receive(self, timeout_s: float, spin_s: float = 0.0) -> list[mavlink.MAVLink_message]:
+        """Every good message that arrives within `timeout_s` (all that are there once any are).
+
+        With `spin_s` > 0 it polls without sleeping for that long before blocking in select():
+        in lockstep the peer's answer usually comes within ~0.1 ms, and a sleeping process
+        takes tens of microseconds to be woken, twice per exchange.
+        """
         data = self.link.read()
+        if not data and spin_s > 0:
+            end = time.perf_counter() + min(spin_s, timeout_s)
+            while not data and time.perf_counter() < end:
+                data = self.link.read()
+        if not data and timeout_s > 0:
+            fds = self.link.filenos()
+            if fds:
+                select.select(fds, [], [], timeout_s)
+            else:
+                time.sleep(timeout_s)
+            data = self.link.read()
         self._check_generation()
         return self.feed(data)
 

@@ -23,6 +23,7 @@ Message in: HIL_ACTUATOR_CONTROLS (93), decoded by ActuatorDecoder.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,7 +37,7 @@ from autopilot.sim_link_messages import (
     rpm_from_rad_s,
 )
 from autopilot.state import VehicleState
-from sitl.sensors import GpsReading, ImuReading, course_over_ground_cdeg, rotation_body_to_ned
+from sitl.sensors import GpsReading, ImuReading, course_over_ground_cdeg
 
 G0 = 9.80665  # standard gravity, for mG
 
@@ -76,16 +77,24 @@ def hil_state_quaternion(truth: VehicleState, time_usec: int,
 _UNKNOWN_COVARIANCE = [math.nan] + [0.0] * 20
 
 
+def ned_to_body(q: Sequence[float], v: Sequence[float]) -> tuple[float, float, float]:
+    """Rotate an NED vector into body FRD: R(q)ᵀ v for a unit quaternion [w, x, y, z]."""
+    w, x, y, z = q
+    vx, vy, vz = v
+    return ((1 - 2 * (y * y + z * z)) * vx + 2 * (x * y + w * z) * vy + 2 * (x * z - w * y) * vz,
+            2 * (x * y - w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z + w * x) * vz,
+            2 * (x * z + w * y) * vx + 2 * (y * z - w * x) * vy + (1 - 2 * (x * x + y * y)) * vz)
+
+
 def odometry(state: VehicleState, time_usec: int, reset_counter: int = 0) -> mavlink.MAVLink_odometry_message:
     """ODOMETRY (331): LOCAL_NED pose, BODY_FRD twist (velocity rotated into the body)."""
-    v_body = rotation_body_to_ned(state.quaternion).T @ np.asarray(state.velocity_ned, dtype=float)
-    p, q, r = (float(w) for w in state.body_rates)
+    q = state.quaternion.tolist()
+    x, y, z = state.position_ned.tolist()
+    vx, vy, vz = ned_to_body(q, state.velocity_ned.tolist())
+    p, qr, r = state.body_rates.tolist()
     return mavlink.MAVLink_odometry_message(
-        time_usec, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
-        float(state.position_ned[0]), float(state.position_ned[1]), float(state.position_ned[2]),
-        [float(c) for c in state.quaternion],
-        float(v_body[0]), float(v_body[1]), float(v_body[2]), p, q, r,
-        _UNKNOWN_COVARIANCE, _UNKNOWN_COVARIANCE,
+        time_usec, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, x, y, z, q,
+        vx, vy, vz, p, qr, r, _UNKNOWN_COVARIANCE, _UNKNOWN_COVARIANCE,
         reset_counter % 256, mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 100)
 
 
@@ -174,13 +183,14 @@ class ActuatorDecoder:
             self.accepted += 1
             self.last_good = np.zeros(self.n_motors)
             return ActuatorCommand(msg.time_usec, self.last_good, False, lockstep, True)
-        u = np.array(msg.controls[:self.n_motors], dtype=float)
-        if not np.all(np.isfinite(u)):
+        u = msg.controls[:self.n_motors]  # Python floats: scalar checks beat numpy for 8 values
+        lo, hi = -self.TOLERANCE, 1.0 + self.TOLERANCE
+        if not all(map(math.isfinite, u)):
             self.rejected_nonfinite += 1
-        elif np.any(u < -self.TOLERANCE) or np.any(u > 1.0 + self.TOLERANCE):
+        elif not all(lo <= v <= hi for v in u):
             self.rejected_range += 1
         else:
             self.accepted += 1
-            self.last_good = np.clip(u, 0.0, 1.0)
+            self.last_good = np.clip(np.array(u, dtype=float), 0.0, 1.0)
             return ActuatorCommand(msg.time_usec, self.last_good, True, lockstep, True)
         return ActuatorCommand(msg.time_usec, self.last_good, True, lockstep, False)

@@ -11,7 +11,9 @@ Profiles (documented in README "Plant profiles"):
 - ``realistic``: what the controller does not know exactly. First-order motors with the
   airframe's time constant, lower rotors of each coaxial pair lose
   (1 − lower_rotor_thrust_factor) of their thrust, rotor inertia (reaction and
-  gyroscopic torques), and estimate noise from an explicit seed (`NOISE_SIGMA`).
+  gyroscopic torques), and state-estimate errors from an explicit seed (`NOISE_SIGMA`):
+  first-order Gauss-Markov processes, because an estimator's output error is correlated
+  over its filter time, not white per sample.
 """
 from __future__ import annotations
 
@@ -28,12 +30,13 @@ PROFILES = ("ideal", "realistic")
 
 @dataclass(frozen=True)
 class NoiseSigma:
-    """1-σ white noise on the state estimate, per control sample (realistic profile)."""
+    """Stationary 1-σ of the state-estimate errors and their correlation time (realistic profile)."""
 
     position_m: float = 0.002
     velocity_m_s: float = 0.01
     attitude_rad: float = 0.001
     rates_rad_s: float = 0.003
+    correlation_time_s: float = 0.05
 
 
 NOISE_SIGMA = NoiseSigma()
@@ -83,6 +86,24 @@ class Plant:
             self.landed = bool(position_ned[2] >= 0.0)
         self.step_count = 0
         self.rng = np.random.default_rng(self.seed)
+        self._noise_state = np.zeros(12)  # position, velocity, attitude, rates errors
+        self._noise_t = None
+        if self.noise is not None:  # start from the stationary distribution
+            self._noise_state = self.rng.normal(0.0, 1.0, 12) * self._noise_sigmas()
+
+    def _noise_sigmas(self) -> np.ndarray:
+        nz = self.noise
+        return np.repeat([nz.position_m, nz.velocity_m_s, nz.attitude_rad, nz.rates_rad_s], 3)
+
+    def _estimate_error(self) -> np.ndarray:
+        """Advance the Gauss-Markov errors to the current time: n ← a n + √(1−a²) σ w, a = e^(−Δt/τ)."""
+        t = self.t
+        if self._noise_t is not None and t > self._noise_t:
+            a = np.exp(-(t - self._noise_t) / self.noise.correlation_time_s)
+            self._noise_state = a * self._noise_state + np.sqrt(1.0 - a * a) * \
+                self._noise_sigmas() * self.rng.normal(0.0, 1.0, 12)
+        self._noise_t = t
+        return self._noise_state
 
     @property
     def t(self) -> float:
@@ -116,11 +137,9 @@ class Plant:
         x = self.truth_array()
         if self.noise is None:
             return x
-        nz = self.noise
-        rng = self.rng
-        x[0:3] += rng.normal(0.0, nz.position_m, 3)
-        x[3:6] += rng.normal(0.0, nz.velocity_m_s, 3)
-        dq = 0.5 * rng.normal(0.0, nz.attitude_rad, 3)  # small-angle attitude error
+        err = self._estimate_error()
+        x[0:6] += err[0:6]
+        dq = 0.5 * err[6:9]  # small-angle attitude error
         q = x[6:10]
         w, qx, qy, qz = q
         x[6:10] = q + np.array([-qx * dq[0] - qy * dq[1] - qz * dq[2],
@@ -128,7 +147,7 @@ class Plant:
                                 w * dq[1] + qz * dq[0] - qx * dq[2],
                                 w * dq[2] + qx * dq[1] - qy * dq[0]])
         x[6:10] /= np.linalg.norm(x[6:10])
-        x[10:13] += rng.normal(0.0, nz.rates_rad_s, 3)
+        x[10:13] += err[9:12]
         return x
 
     def _state(self, arr: np.ndarray) -> VehicleState:

@@ -129,6 +129,12 @@ class SessionCounters:
     resets: int = 0
 
 
+def _finite(state: VehicleState) -> bool:
+    """All numeric fields finite (one reduction: any NaN or inf makes the sum non-finite)."""
+    return math.isfinite(float(state.position_ned.sum() + state.velocity_ned.sum() + state.quaternion.sum()
+                               + state.body_rates.sum() + state.accel_body.sum() + state.rotor_speeds.sum()))
+
+
 class SimulatorSession:
     """Plant, sensors and the exchange state machine; no sockets, so tests can drive it.
 
@@ -254,7 +260,7 @@ class SimulatorSession:
         t_us = self.time_usec
         truth = self.plant.truth()
         estimate = self.plant.measured()  # once per step, as the in-process loop draws it
-        if not (truth.is_finite() and estimate.is_finite()):
+        if not (_finite(truth) and _finite(estimate)):
             raise FloatingPointError(f"plant state is not finite at t = {seconds_from_time_usec(t_us)} s")
         self.last_truth = truth
         out: list[mavlink.MAVLink_message] = []
@@ -354,6 +360,7 @@ class ServerOptions:
     log_path: str | None = None
     status_interval_s: float = 5.0
     resend_timeout_s: float = 0.5
+    spin_s: float = 0.0003
 
 
 class SimulatorServer:
@@ -403,8 +410,8 @@ class SimulatorServer:
             self.print("autopilot disconnected; waiting for the next one")
         self._was_connected = link.connected
 
-    def _receive(self, timeout_s: float) -> None:
-        msgs = self.port.receive(timeout_s)
+    def _receive(self, timeout_s: float, spin_s: float = 0.0) -> None:
+        msgs = self.port.receive(timeout_s, spin_s)
         self._watch_connection()  # before handling: a new peer's first HEARTBEAT must count
         for msg in msgs:
             replies = self.session.handle(msg)
@@ -469,7 +476,8 @@ class SimulatorServer:
                 elif now - self._sent_at > self.options.resend_timeout_s:
                     s.counters.resends += 1
                     self._send_pending(now)
-            self._receive(0.05 if not s.streaming else min(0.05, self.options.resend_timeout_s))
+            self._receive(0.05 if not s.streaming else min(0.05, self.options.resend_timeout_s),
+                          self.options.spin_s if s.streaming else 0.0)
             if s.streaming and s.answered:
                 self._log_step()
                 s.advance()
@@ -534,6 +542,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds between status lines (default: %(default)s)")
     p.add_argument("--resend-timeout", type=float, default=0.5, metavar="S",
                    help="lockstep: resend the pending step after S s without an answer (default: %(default)s)")
+    p.add_argument("--spin-us", type=float, default=300.0, metavar="US",
+                   help="lockstep: poll the link this long for the answer before sleeping in select() "
+                        "(default: %(default)g; 0 = never spin)")
     return p
 
 
@@ -543,13 +554,16 @@ def options_from_args(args: argparse.Namespace) -> ServerOptions:
         value = getattr(args, name)
         if not (math.isfinite(value) and value > 0):
             raise ValueError(f"--{name.replace('_', '-')} must be a positive number, got {value}")
+    if not (math.isfinite(args.spin_us) and args.spin_us >= 0):
+        raise ValueError(f"--spin-us must be a number >= 0, got {args.spin_us}")
     return ServerOptions(
         listen=parse_endpoint(args.listen, default_scheme="tcpin"),
         airframe_path=args.airframe, profile=args.profile, seed=args.seed,
         mass_scale=args.mass_scale, rate_hz=args.rate, sensor_rate_hz=args.sensor_rate,
         home=parse_home(args.home) if args.home else DEFAULT_HOME,
         realtime=args.realtime, speed=args.speed, reset_on_connect=args.reset_on_connect,
-        log_path=args.log, status_interval_s=args.status_interval, resend_timeout_s=args.resend_timeout)
+        log_path=args.log, status_interval_s=args.status_interval, resend_timeout_s=args.resend_timeout,
+        spin_s=args.spin_us * 1e-6)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -137,7 +137,7 @@ class TestAllocation:
 def _lma(s_seq: np.ndarray, gate: bool = True) -> np.ndarray:
     gains = DEFAULT.pack()
     gam = gains[G_GAMMA0:G_GAMMA0 + 6].copy()
-    hist = np.zeros((6, 64))
+    hist = np.zeros((6, 256))
     n = 0
     for s in s_seq:
         n = lma_update(gam, s, hist, n, gains, 0.002, gate)
@@ -158,9 +158,9 @@ def test_lma_gate_closed_only_leaks_back_to_nominal() -> None:
     nominal = DEFAULT.pack()[G_GAMMA0:G_GAMMA0 + 6]
     gains = DEFAULT.pack()
     gam = nominal + 5.0
-    hist = np.zeros((6, 64))
+    hist = np.zeros((6, 256))
     for _ in range(5000):  # 10 s at 500 Hz with a large persistent s but the gate shut
-        lma_update(gam, np.full(6, 0.1), hist, 64, gains, 0.002, False)
+        lma_update(gam, np.full(6, 0.1), hist, 256, gains, 0.002, False)
     np.testing.assert_allclose(gam, nominal + 5.0 * math.exp(-DEFAULT.lma_leak * 10.0), rtol=1e-2)
 
 
