@@ -12,18 +12,23 @@ from dataclasses import dataclass
 import numpy as np
 
 
-class _Series:
-    """A growable float64 array (amortised O(1) append, no per-sample Python objects kept)."""
+class RowBuffer:
+    """A growable float64 table (amortised O(1) appends, one array: no per-row Python objects
+    for the garbage collector to walk during a flight)."""
 
-    def __init__(self, capacity: int = 4096) -> None:
-        self._data = np.empty(capacity)
+    def __init__(self, width: int, capacity: int = 4096) -> None:
+        self._data = np.empty((capacity, width))
         self._n = 0
 
-    def append(self, value: float) -> None:
+    def next_row(self) -> np.ndarray:
+        """A view of the next row, to be filled in by the caller."""
         if self._n == len(self._data):
-            self._data = np.resize(self._data, 2 * len(self._data))
-        self._data[self._n] = value
+            grown = np.empty((2 * len(self._data), self._data.shape[1]))
+            grown[:self._n] = self._data
+            self._data = grown
+        row = self._data[self._n]
         self._n += 1
+        return row
 
     @property
     def values(self) -> np.ndarray:
@@ -31,6 +36,20 @@ class _Series:
 
     def __len__(self) -> int:
         return self._n
+
+
+class _Series(RowBuffer):
+    """A growable float64 vector."""
+
+    def __init__(self) -> None:
+        super().__init__(1)
+
+    def append(self, value: float) -> None:
+        self.next_row()[0] = value
+
+    @property
+    def values(self) -> np.ndarray:
+        return self._data[:self._n, 0]
 
 
 @dataclass

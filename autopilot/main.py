@@ -22,9 +22,9 @@ from autopilot.airframe import AirframeError, load_airframe
 from autopilot.geodesy import DEFAULT_HOME, LocalTangentPlane, parse_home
 from autopilot.references import CircleReference, StepReference, Trajectory
 from autopilot.sim_link import StateDecoder
-from autopilot.sim_link_loop import FlightLoop, LinkRunner, LockstepRunner, RealtimeRunner
+from autopilot.sim_link_loop import FlightLoop, LinkRunner, LockstepRunner, RealtimeRunner, warm_up
 from autopilot.sim_link_messages import AUTOPILOT_COMPID, AUTOPILOT_SYSID
-from autopilot.transport import MavlinkPort, open_link, parse_endpoint
+from autopilot.transport import MavlinkPort, open_link, parse_endpoint, pin_to_cpu
 
 PROG = "octo-autopilot"
 DEFAULT_SIM = "tcp:127.0.0.1:4560"
@@ -74,8 +74,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--all-streams", dest="trim_streams", action="store_false",
                    help="keep every simulator stream (default: once ODOMETRY arrives, ask the simulator "
                         "with SET_MESSAGE_INTERVAL to stop HIL_SENSOR and HIL_STATE_QUATERNION, unused here)")
-    p.add_argument("--spin-us", type=float, default=300.0, metavar="US",
-                   help="lockstep: poll the link this long before sleeping in select() (default: %(default)g; 0 = never spin)")
+    p.add_argument("--spin-us", type=float, default=0.0, metavar="US",
+                   help="lockstep: poll the link this long before sleeping in select(); helps only "
+                        "when each process has a core of its own (default: %(default)g)")
+    p.add_argument("--cpu", type=int, default=None, metavar="N",
+                   help="run on CPU N only; in lockstep give octo-sitl the same N (the exchange "
+                        "alternates, and same-CPU wake-ups are much cheaper) (default: any CPU)")
     p.add_argument("--connect-timeout", type=float, default=None, metavar="S",
                    help="give up if the simulator cannot be reached for S seconds (default: keep trying)")
     return p
@@ -102,13 +106,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         airframe = load_airframe(args.airframe)
         controller = AbsmcController(airframe, gains=args.gains, rate_hz=args.rate,
                                      adapt=args.adapt, epsilon=args.epsilon)
-    except (ValueError, AirframeError) as exc:
+        if args.cpu is not None:
+            pin_to_cpu(args.cpu)
+    except (ValueError, AirframeError, OSError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
 
     def log(text: str) -> None:
         print(f"{PROG}: {text}", file=sys.stderr, flush=True)
 
+    warm_up(controller)
     trajectory = demo_trajectory(args.demo) if args.demo else None
     loop = FlightLoop(airframe, controller, args.rate, trajectory, record=args.log is not None)
     decoder = StateDecoder(LocalTangentPlane(home), airframe.n_rotors)
@@ -133,6 +140,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         port.close()
         log(loop.stats.summary().format())
+        rtf = loop.real_time_factor()
+        if rtf is not None:
+            log(f"flew {loop.elapsed(loop.t_last_control):.3f} s at {rtf:.2f}x real time")
         c = decoder.counters
         lc = port.counters
         log(f"link: {lc.messages_in} in, {lc.messages_out} out, garbage {lc.garbage_bytes} B, "

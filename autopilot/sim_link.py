@@ -195,9 +195,10 @@ class StateDecoder:
     def _state(self, time_usec: int, pos: Sequence[float], vel: Sequence[float], q: Sequence[float],
                rates: Sequence[float]) -> VehicleState:
         check_state(pos, vel, rates)
-        return VehicleState(t=time_usec / 1e6, position_ned=np.array(pos, dtype=float),
-                            velocity_ned=np.array(vel, dtype=float), quaternion=np.array(q, dtype=float),
-                            body_rates=np.array(rates, dtype=float), accel_body=self.accel_body,
+        # One array [pos3, vel3, quat4, rates3] (the controller's packed layout); the fields view it.
+        x = np.array((*pos, *vel, *q, *rates), dtype=float)
+        return VehicleState(t=time_usec / 1e6, position_ned=x[0:3], velocity_ned=x[3:6], quaternion=x[6:10],
+                            body_rates=x[10:13], accel_body=self.accel_body,
                             rotor_speeds=self.rotor_speeds, landed=self.landed)
 
     def _from_odometry(self, msg: mavlink.MAVLink_message) -> VehicleState:

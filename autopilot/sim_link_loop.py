@@ -32,8 +32,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.absmc import STATUS_BAD_STATE, AbsmcController
 from autopilot.airframe import Airframe
-from autopilot.loop_stats import LoopStats
-from autopilot.references import HoldReference, Trajectory
+from autopilot.loop_stats import LoopStats, RowBuffer
+from autopilot.references import HoldReference, Trajectory, sample_trajectory
 from autopilot.sim_link import StateDecoder, StateSample, actuator_controls
 from autopilot.sim_link_messages import MSG_ID_HIL_SENSOR, MSG_ID_HIL_STATE_QUATERNION, SIM_COMPID, SIM_SYSID
 from autopilot.state import VehicleState, euler_from_quaternions
@@ -52,26 +52,33 @@ def hover_command(airframe: Airframe) -> np.ndarray:
     return airframe.motor_command_from_speed(np.full(airframe.n_rotors, omega))
 
 
+def warm_up(controller: AbsmcController) -> None:
+    """Run the controller once on a resting state and forget it: loads the compiled kernel now,
+    so that the first state of a flight is answered in microseconds, not after the JIT's ~0.5 s."""
+    rest = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    controller.update_array(rest, HoldReference().at(0.0).as_array(), controller.dt)
+    controller.reset()
+
+
 class Recorder:
     """One time-series row per control tick, kept as arrays; columns in the in-process layout."""
 
     def __init__(self, n_rotors: int, n_out: int) -> None:
         self.n = n_rotors
-        self._rows: list[np.ndarray] = []
         self._width = 1 + 13 + 12 + n_out + n_rotors + 2
+        self._rows = RowBuffer(self._width)
 
     def add(self, t: float, meas: np.ndarray, ref: np.ndarray, out: np.ndarray,
             rotor_speeds: np.ndarray, landed: bool, status: int) -> None:
-        row = np.empty(self._width)
+        row = self._rows.next_row()
         row[0] = t
         row[1:14] = meas
         row[14:26] = ref
         i = 26 + out.shape[0]
         row[26:i] = out
-        row[i:i + self.n] = rotor_speeds
+        row[i:i + self.n] = rotor_speeds if len(rotor_speeds) == self.n else np.nan  # unknown: NaN
         row[i + self.n] = float(landed)
         row[i + self.n + 1] = status
-        self._rows.append(row)
 
     def __len__(self) -> int:
         return len(self._rows)
@@ -79,7 +86,7 @@ class Recorder:
     def columns(self, layout: dict[str, slice]) -> dict[str, np.ndarray]:
         """TIMESERIES_COLUMNS then EXTRA_COLUMNS, named as gcs_tools.runs.timeseries names them."""
         n = self.n
-        a = np.array(self._rows).reshape(len(self._rows), self._width)
+        a = self._rows.values
         meas, ref = a[:, 1:14], a[:, 14:26]
         i = 26 + layout["size"].start
         out = a[:, 26:i]
@@ -116,8 +123,34 @@ class Recorder:
 
 
 def _packed(state: VehicleState) -> np.ndarray:
-    return np.concatenate((state.position_ned, state.velocity_ned, state.quaternion,
-                           state.body_rates)).astype(float)
+    """[pos3, vel3, quat4, rates3]: the controller kernel's state layout."""
+    return np.concatenate((state.position_ned, state.velocity_ned, state.quaternion, state.body_rates))
+
+
+class ReferenceTable:
+    """A trajectory sampled on the control grid t = k Δt, in chunks, as the in-process runner samples it.
+
+    On the grid (lockstep at the nominal rate) the row is the same number the in-process run
+    uses (`sample_trajectory` over k Δt); off the grid (uneven steps, real time) it is
+    evaluated at t itself.
+    """
+
+    CHUNK = 4096
+
+    def __init__(self, trajectory: Trajectory, dt: float) -> None:
+        self.trajectory = trajectory
+        self.dt = dt
+        self._rows = np.empty((0, 12))
+
+    def at(self, t: float) -> np.ndarray:
+        k = int(round(t / self.dt))
+        if k < 0 or abs(t - k * self.dt) > 1e-9:
+            return sample_trajectory(self.trajectory, np.array([t]))[0]
+        if k >= len(self._rows):
+            n = (k // self.CHUNK + 1) * self.CHUNK
+            ks = np.arange(len(self._rows), n)
+            self._rows = np.vstack((self._rows, sample_trajectory(self.trajectory, ks * self.dt)))
+        return self._rows[k]
 
 
 @dataclass
@@ -142,6 +175,7 @@ class FlightLoop:
         self.controller = controller
         self.nominal_dt = 1.0 / rate_hz
         self.trajectory = trajectory
+        self.references = ReferenceTable(trajectory or HoldReference(), self.nominal_dt)
         self.armed = trajectory is not None
         self.stats = LoopStats(self.nominal_dt)
         self.hover = hover_command(airframe)
@@ -149,6 +183,8 @@ class FlightLoop:
         self._motor = layout["motor"]
         self.recorder = Recorder(airframe.n_rotors, layout["size"].start) if record else None
         self.t0: float | None = None
+        self.wall_first: float | None = None  # perf_counter at the flight's first and latest tick
+        self.wall_last: float | None = None
         self.t_last_control: float | None = None
         self.t_last_good: float | None = None
         self.last_good_state: VehicleState | None = None
@@ -164,20 +200,26 @@ class FlightLoop:
         self.failsafe = False
         self.stats.restart_period()
 
+    def real_time_factor(self) -> float | None:
+        """Flight time over wall time between the first and the latest tick (None before two)."""
+        if self.wall_first is None or self.wall_last is None or self.wall_last <= self.wall_first:
+            return None
+        return (self.t_last_control - self.t0) / (self.wall_last - self.wall_first)
+
     def elapsed(self, t: float) -> float:
         """Flight time of loop-clock time t (0 at the flight's first state)."""
         return 0.0 if self.t0 is None else t - self.t0
 
     def _reference(self, t_rel: float) -> np.ndarray:
-        if self.trajectory is None:
-            return HoldReference().at(t_rel).as_array()
-        return self.trajectory.at(t_rel).as_array()
+        return self.references.at(t_rel)
 
     def control(self, t: float, state: VehicleState, compute_start: float | None = None) -> TickResult:
         """One tick with a good state at loop-clock time t."""
         wall0 = time.perf_counter() if compute_start is None else compute_start
         if self.t0 is None:
             self.t0 = t
+            self.wall_first = wall0
+        self.wall_last = wall0
         if self.t_last_control is None:
             dt = self.nominal_dt
         else:

@@ -203,8 +203,11 @@ class TcpServerLink(ByteLink):
     """TCP server for one peer at a time; a new connection replaces the current one.
 
     Replacing (rather than refusing) means a half-open socket left by a killed client never
-    locks the next one out.
+    locks the next one out. Pending connections are looked for at most every ACCEPT_CHECK_S
+    while a peer is connected, to keep a syscall off every read of the lockstep exchange.
     """
+
+    ACCEPT_CHECK_S = 0.02
 
     def __init__(self, host: str, port: int) -> None:
         self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -217,6 +220,7 @@ class TcpServerLink(ByteLink):
         self.peer: tuple[str, int] | None = None
         self.connections = 0
         self.disconnections = 0
+        self._next_accept = 0.0
 
     def filenos(self) -> list[int]:
         fds = [self.listener.fileno()]
@@ -225,6 +229,10 @@ class TcpServerLink(ByteLink):
         return fds
 
     def _accept(self) -> None:
+        now = time.monotonic()
+        if now < self._next_accept:  # a connection may wait a few ms; the stream may not
+            return
+        self._next_accept = now + self.ACCEPT_CHECK_S
         try:
             sock, peer = self.listener.accept()
         except (BlockingIOError, InterruptedError):
@@ -394,6 +402,18 @@ class SerialLink(ByteLink):
         return f"serial:{self.device}"
 
 
+def pin_to_cpu(cpu: int) -> None:
+    """Run this process on one CPU only (Linux).
+
+    In lockstep the two processes strictly alternate, so they lose nothing by sharing a CPU,
+    and each wake-up then stays on that CPU: on a virtual machine a wake-up sent to another
+    CPU is an inter-processor interrupt, measured here at ~35 us, twice per exchange.
+    """
+    if not hasattr(os, "sched_setaffinity"):
+        raise OSError("CPU pinning needs Linux (os.sched_setaffinity)")
+    os.sched_setaffinity(0, {cpu})
+
+
 def open_link(endpoint: Endpoint) -> ByteLink:
     """Open the byte link an endpoint names (a TCP client is returned unconnected: call connect)."""
     if endpoint.scheme == "tcp":
@@ -477,8 +497,8 @@ class MavlinkPort:
         in lockstep the peer's answer usually comes within ~0.1 ms, and a sleeping process
         takes tens of microseconds to be woken, twice per exchange.
         """
-        data = self.link.read()
-        if not data and spin_s > 0:
+        data = b""
+        if spin_s > 0:
             end = time.perf_counter() + min(spin_s, timeout_s)
             while not data and time.perf_counter() < end:
                 data = self.link.read()
@@ -488,6 +508,8 @@ class MavlinkPort:
                 select.select(fds, [], [], timeout_s)
             else:
                 time.sleep(timeout_s)
+            data = self.link.read()
+        elif not data:
             data = self.link.read()
         self._check_generation()
         return self.feed(data)

@@ -86,12 +86,12 @@ def ned_to_body(q: Sequence[float], v: Sequence[float]) -> tuple[float, float, f
             2 * (x * z + w * y) * vx + 2 * (y * z - w * x) * vy + (1 - 2 * (x * x + y * y)) * vz)
 
 
-def odometry(state: VehicleState, time_usec: int, reset_counter: int = 0) -> mavlink.MAVLink_odometry_message:
-    """ODOMETRY (331): LOCAL_NED pose, BODY_FRD twist (velocity rotated into the body)."""
-    q = state.quaternion.tolist()
-    x, y, z = state.position_ned.tolist()
-    vx, vy, vz = ned_to_body(q, state.velocity_ned.tolist())
-    p, qr, r = state.body_rates.tolist()
+def odometry(packed: np.ndarray, time_usec: int, reset_counter: int = 0) -> mavlink.MAVLink_odometry_message:
+    """ODOMETRY (331) of a packed state [pos3 NED, vel3 NED, quat4, rates3 FRD] (Plant.measured_array()):
+    LOCAL_NED pose, BODY_FRD twist (velocity rotated into the body)."""
+    x, y, z, vn, ve, vd, qw, qx, qy, qz, p, qr, r = packed.tolist()
+    q = [qw, qx, qy, qz]
+    vx, vy, vz = ned_to_body(q, (vn, ve, vd))
     return mavlink.MAVLink_odometry_message(
         time_usec, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, x, y, z, q,
         vx, vy, vz, p, qr, r, _UNKNOWN_COVARIANCE, _UNKNOWN_COVARIANCE,
@@ -191,6 +191,6 @@ class ActuatorDecoder:
             self.rejected_range += 1
         else:
             self.accepted += 1
-            self.last_good = np.clip(np.array(u, dtype=float), 0.0, 1.0)
+            self.last_good = np.array([min(max(v, 0.0), 1.0) for v in u])
             return ActuatorCommand(msg.time_usec, self.last_good, True, lockstep, True)
         return ActuatorCommand(msg.time_usec, self.last_good, True, lockstep, False)

@@ -53,6 +53,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.airframe import Airframe, AirframeError, load_airframe
 from autopilot.geodesy import DEFAULT_HOME, Home, LocalTangentPlane, parse_home
+from autopilot.loop_stats import RowBuffer
 from autopilot.sim_link_messages import (
     MSG_ID_ESC_STATUS,
     MSG_ID_HIL_GPS,
@@ -63,8 +64,8 @@ from autopilot.sim_link_messages import (
     SIM_SYSID,
     seconds_from_time_usec,
 )
-from autopilot.state import VehicleState, euler_from_quaternion
-from autopilot.transport import Endpoint, MavlinkPort, open_link, parse_endpoint
+from autopilot.state import VehicleState, euler_from_quaternions
+from autopilot.transport import Endpoint, MavlinkPort, open_link, parse_endpoint, pin_to_cpu
 from sitl import hil_messages as hil
 from sitl.hil_messages import ActuatorDecoder
 from sitl.sensors import BARO_RATE_HZ, GPS_RATE_HZ, MAG_RATE_HZ, SensorModel
@@ -73,6 +74,10 @@ PROG = "octo-sitl"
 DEFAULT_LISTEN = "tcpin:127.0.0.1:4560"
 PROFILES = ("ideal", "realistic")
 HEARTBEAT_PERIOD_S = 1.0
+# ESC telemetry rate: the spec recommends ~10 Hz for ESC_STATUS; 50 Hz resolves motor
+# transients of the realistic profile (tau = 20 ms) and keeps two of every 10 exchanges'
+# messages off the lockstep hot path. SET_MESSAGE_INTERVAL can ask for every step.
+ESC_RATE_HZ = 50.0
 LANDED_REFRESH_USEC = 1_000_000  # EXTENDED_SYS_STATE at least once a simulated second
 STREAM_IDS = (MSG_ID_HIL_SENSOR, MSG_ID_HIL_GPS, MSG_ID_HIL_STATE_QUATERNION, MSG_ID_ODOMETRY,
               MSG_ID_ESC_STATUS)
@@ -83,9 +88,14 @@ class PlantLike(Protocol):
 
     dt: float
 
+    landed: bool
+
+    @property
+    def rotor_speeds(self) -> np.ndarray: ...
     def step(self, motor_commands: np.ndarray, n_steps: int = 1) -> None: ...
     def truth(self) -> VehicleState: ...
-    def measured(self) -> VehicleState: ...
+    def truth_array(self) -> np.ndarray: ...
+    def measured_array(self) -> np.ndarray: ...
     def reset(self) -> None: ...
 
 
@@ -129,10 +139,13 @@ class SessionCounters:
     resets: int = 0
 
 
-def _finite(state: VehicleState) -> bool:
-    """All numeric fields finite (one reduction: any NaN or inf makes the sum non-finite)."""
-    return math.isfinite(float(state.position_ned.sum() + state.velocity_ned.sum() + state.quaternion.sum()
-                               + state.body_rates.sum() + state.accel_body.sum() + state.rotor_speeds.sum()))
+@dataclass(frozen=True)
+class TruthRow:
+    """The plant's truth at one step, as plant.csv records it."""
+
+    x: np.ndarray  # [pos3, vel3, quat4, rates3]
+    rotor_speeds: np.ndarray
+    landed: bool
 
 
 class SimulatorSession:
@@ -162,9 +175,10 @@ class SimulatorSession:
 
     # --- set-up ---------------------------------------------------------------------
     def _default_intervals(self) -> dict[int, int]:
-        """Stream intervals in exchanges (0 = off): every step, GPS at GPS_RATE_HZ."""
+        """Stream intervals in exchanges (0 = off): every step; GPS at GPS_RATE_HZ, ESC_STATUS at ESC_RATE_HZ."""
         every = {i: 1 for i in STREAM_IDS}
-        every[MSG_ID_HIL_GPS] = max(1, int(round(self.config.sensor_rate_hz / GPS_RATE_HZ)))
+        for msg_id, rate in ((MSG_ID_HIL_GPS, GPS_RATE_HZ), (MSG_ID_ESC_STATUS, ESC_RATE_HZ)):
+            every[msg_id] = max(1, int(round(self.config.sensor_rate_hz / rate)))
         return every
 
     def _reset_exchange(self) -> None:
@@ -177,7 +191,7 @@ class SimulatorSession:
         self._last_landed: bool | None = None
         self._last_landed_usec = -LANDED_REFRESH_USEC
         self._mag_due = self._baro_due = 0
-        self.last_truth: VehicleState | None = None
+        self.last_truth: TruthRow | None = None
 
     def reset(self) -> None:
         """Vehicle back on the ground at t = 0 (a new flight; ODOMETRY reset_counter + 1)."""
@@ -258,24 +272,29 @@ class SimulatorSession:
 
     def _build_batch(self) -> list[mavlink.MAVLink_message]:
         t_us = self.time_usec
-        truth = self.plant.truth()
-        estimate = self.plant.measured()  # once per step, as the in-process loop draws it
-        if not (_finite(truth) and _finite(estimate)):
+        plant = self.plant
+        truth_x = plant.truth_array()
+        rotor_speeds, landed = plant.rotor_speeds.copy(), bool(plant.landed)
+        if not (np.isfinite(truth_x).all() and np.isfinite(rotor_speeds).all()):
             raise FloatingPointError(f"plant state is not finite at t = {seconds_from_time_usec(t_us)} s")
-        self.last_truth = truth
+        # The estimate [pos, vel, quat, rates], drawn once per step exactly as the in-process loop does.
+        estimate = plant.measured_array()
+        self.last_truth = TruthRow(truth_x, rotor_speeds, landed)
         out: list[mavlink.MAVLink_message] = []
         if self._due(MSG_ID_ESC_STATUS):
-            out += hil.esc_status(truth.rotor_speeds, t_us)
-        if truth.landed != self._last_landed or t_us - self._last_landed_usec >= LANDED_REFRESH_USEC:
-            out.append(hil.extended_sys_state(truth.landed))
-            self._last_landed, self._last_landed_usec = truth.landed, t_us
-        if self._due(MSG_ID_HIL_SENSOR):
+            out += hil.esc_status(rotor_speeds, t_us)
+        if landed != self._last_landed or t_us - self._last_landed_usec >= LANDED_REFRESH_USEC:
+            out.append(hil.extended_sys_state(landed))
+            self._last_landed, self._last_landed_usec = landed, t_us
+        sensors_due = [m for m in (MSG_ID_HIL_SENSOR, MSG_ID_HIL_GPS, MSG_ID_HIL_STATE_QUATERNION) if self._due(m)]
+        truth = plant.truth() if sensors_due else None  # the full record (specific force) only when used
+        if MSG_ID_HIL_SENSOR in sensors_due:
             out.append(self._hil_sensor(truth, t_us))
-        if self._due(MSG_ID_HIL_GPS):
+        if MSG_ID_HIL_GPS in sensors_due:
             out.append(hil.hil_gps(self.sensors.gps(truth), t_us))
         if self._due(MSG_ID_ODOMETRY):
             out.append(hil.odometry(estimate, t_us, self.reset_counter))
-        if self._due(MSG_ID_HIL_STATE_QUATERNION):
+        if MSG_ID_HIL_STATE_QUATERNION in sensors_due:
             out.append(hil.hil_state_quaternion(truth, t_us, self.ltp))
         return out
 
@@ -322,24 +341,39 @@ class SimulatorSession:
 class PlantLog:
     """plant.csv: the plant's truth at every exchange, in the time series' column names.
 
-    Columns t, x..r and w1..wN as TIMESERIES_COLUMNS names them, then the applied commands
-    u1..uN and `landed`; numbers as `%.12g` like the time series.
+    Columns t, x..r and w1..wN as TIMESERIES_COLUMNS names them, then the command u1..uN
+    held from t and `landed`; numbers as `%.12g` like the time series. Rows are kept in
+    memory and written on close (after SIGINT/SIGTERM too), so that formatting text stays
+    off the lockstep exchange.
     """
 
     def __init__(self, path: Path, n_rotors: int) -> None:
-        self.fh: TextIO = path.open("w", encoding="ascii", newline="\n")
-        names = ["t", "x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q", "r",
-                 *(f"w{i + 1}" for i in range(n_rotors)), *(f"u{i + 1}" for i in range(n_rotors)), "landed"]
-        self.fh.write(",".join(names) + "\n")
-        self.row_format = ",".join(["%.12g"] * len(names)) + "\n"
+        self.path = path
+        self.n = n_rotors
+        self._rows = RowBuffer(15 + 2 * n_rotors)
+        path.open("w").close()  # fail now, not at the end, if the file cannot be written
 
-    def write(self, t: float, truth: VehicleState, command: np.ndarray) -> None:
-        row = (t, *truth.position_ned, *truth.velocity_ned, *euler_from_quaternion(truth.quaternion),
-               *truth.body_rates, *truth.rotor_speeds, *command, float(truth.landed))
-        self.fh.write(self.row_format % row)
+    def write(self, t: float, truth: TruthRow, command: np.ndarray) -> None:
+        n = self.n
+        row = self._rows.next_row()
+        row[0] = t
+        row[1:14] = truth.x
+        row[14:14 + n] = truth.rotor_speeds
+        row[14 + n:14 + 2 * n] = command
+        row[14 + 2 * n] = float(truth.landed)
 
     def close(self) -> None:
-        self.fh.close()
+        n = self.n
+        names = ["t", "x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q", "r",
+                 *(f"w{i + 1}" for i in range(n)), *(f"u{i + 1}" for i in range(n)), "landed"]
+        a = self._rows.values
+        euler = euler_from_quaternions(a[:, 7:11])
+        table = np.column_stack((a[:, :7], euler, a[:, 11:]))
+        row_format = ",".join(["%.12g"] * len(names))
+        with self.path.open("w", encoding="ascii", newline="\n") as fh:
+            fh.write(",".join(names) + "\n")
+            if len(table):
+                fh.write("\n".join(row_format % tuple(row) for row in table.tolist()) + "\n")
 
 
 @dataclass
@@ -360,7 +394,7 @@ class ServerOptions:
     log_path: str | None = None
     status_interval_s: float = 5.0
     resend_timeout_s: float = 0.5
-    spin_s: float = 0.0003
+    spin_s: float = 0.0
 
 
 class SimulatorServer:
@@ -542,9 +576,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds between status lines (default: %(default)s)")
     p.add_argument("--resend-timeout", type=float, default=0.5, metavar="S",
                    help="lockstep: resend the pending step after S s without an answer (default: %(default)s)")
-    p.add_argument("--spin-us", type=float, default=300.0, metavar="US",
-                   help="lockstep: poll the link this long for the answer before sleeping in select() "
-                        "(default: %(default)g; 0 = never spin)")
+    p.add_argument("--cpu", type=int, default=None, metavar="N",
+                   help="run on CPU N only; in lockstep give octo-autopilot the same N (the exchange "
+                        "alternates, and same-CPU wake-ups are much cheaper) (default: any CPU)")
+    p.add_argument("--spin-us", type=float, default=0.0, metavar="US",
+                   help="lockstep: poll the link this long for the answer before sleeping in select(); "
+                        "helps only when each process has a core of its own (default: %(default)g)")
     return p
 
 
@@ -575,7 +612,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         config = SessionConfig(opts.rate_hz, opts.sensor_rate_hz, lockstep=not opts.realtime)
         config.steps_per_exchange()
         config.exchange_usec()
-    except (ValueError, AirframeError) as exc:
+        if args.cpu is not None:
+            pin_to_cpu(args.cpu)
+    except (ValueError, AirframeError, OSError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
     from sitl.plant import Plant

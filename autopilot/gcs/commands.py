@@ -1,0 +1,231 @@
+"""The command protocol: COMMAND_LONG / COMMAND_INT (and the SET_MODE message) → COMMAND_ACK, every time.
+
+Every command addressed to this autopilot (target system 0 or ours, component 0 or 1) is
+answered with COMMAND_ACK from component 1 carrying the same command id (MAVLINK_INTEROP
+"Commands and parameters"); unknown commands get MAV_RESULT_UNSUPPORTED, never silence.
+Clients resend after 0.5 s up to 4 times, so handling is idempotent twice over: the
+Commander's actions are (arming when armed is ACCEPTED, a mode already set is ACCEPTED,
+MISSION_START of the item being flown does not restart it), and an identical command from
+the same sender within DEDUP_WINDOW_S is answered with the cached ACK without acting
+again. Queries (REQUEST_MESSAGE, GET_HOME_POSITION, ...) are simply answered again.
+
+Parameters as handled (MAVLink spec, plus the interop facts):
+- ARM_DISARM (400): p1 1 arm / 0 disarm, p2 21196 force (arm past the landed and mission
+  checks; disarm in the air).
+- NAV_TAKEOFF (22): altitude above home in p7 (COMMAND_LONG: what MAVSDK and MAVProxy send;
+  NaN: MIS_TKO_ALT); COMMAND_INT z in its frame. p4 yaw deg (NaN: keep).
+- NAV_LAND (21), NAV_RETURN_TO_LAUNCH (20), MISSION_START (300, p1 first item),
+  DO_SET_MODE (176: p2/p3 PX4 main/sub, or p2 >= 65536 a full custom_mode),
+  DO_REPOSITION (192: p4 yaw deg, p5/p6 lat/lon, p7 altitude AMSL; NaN: unchanged),
+  DO_SET_MISSION_CURRENT (224), DO_CHANGE_SPEED (178), GET_HOME_POSITION (410),
+  REQUEST_MESSAGE (512: ack, then the message at once), REQUEST_AUTOPILOT_CAPABILITIES (520),
+  SET_MESSAGE_INTERVAL (511: p1 id, p2 µs, −1 off, 0 default), GET_MESSAGE_INTERVAL (510).
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.gcs.commander import FORCE_MAGIC, Commander
+from autopilot.gcs.mission import (GLOBAL_AMSL_FRAMES, GLOBAL_FRAMES, INT32_MAX, LOCAL_FRAMES, MAX_SPEED_M_S,
+                                   MissionItem, Peer)
+from autopilot.gcs.modes import mode_from_custom, mode_from_do_set_mode
+from autopilot.gcs.telemetry import ON_REQUEST, STREAMABLE, StreamScheduler, Telemetry
+
+M = mavlink
+DEDUP_WINDOW_S = 2.5
+QUERIES = frozenset((M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_GET_HOME_POSITION, M.MAV_CMD_GET_MESSAGE_INTERVAL,
+                     M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES))
+
+
+@dataclass(frozen=True)
+class Command:
+    """A command in natural units: x/y degrees (global frames) or metres (local), NaN where unset."""
+
+    command: int
+    params: tuple[float, float, float, float]
+    x: float
+    y: float
+    z: float
+    frame: int  # COMMAND_LONG: MAV_FRAME_GLOBAL (positions in degrees and metres AMSL, PX4's reading)
+
+
+def from_long(msg: mavlink.MAVLink_command_long_message) -> Command:
+    return Command(msg.command, (msg.param1, msg.param2, msg.param3, msg.param4), msg.param5, msg.param6,
+                   msg.param7, M.MAV_FRAME_GLOBAL)
+
+
+def from_int(msg: mavlink.MAVLink_command_int_message) -> Command:
+    scale = 1e7 if msg.frame in GLOBAL_FRAMES else (1e4 if msg.frame in LOCAL_FRAMES else 1.0)
+    x = math.nan if msg.x == INT32_MAX else msg.x / scale
+    y = math.nan if msg.y == INT32_MAX else msg.y / scale
+    return Command(msg.command, (msg.param1, msg.param2, msg.param3, msg.param4), x, y, msg.z, msg.frame)
+
+
+class CommandHandler:
+    """Executes commands on the Commander and telemetry schedulers; `send(peer, msg)` answers."""
+
+    def __init__(self, commander: Commander, telemetry: Telemetry, schedulers: dict[str, StreamScheduler],
+                 send: Callable[[Peer, mavlink.MAVLink_message], None], sysid: int, compid: int,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.commander = commander
+        self.telemetry = telemetry
+        self.schedulers = schedulers
+        self.send = send
+        self.sysid = sysid
+        self.compid = compid
+        self.clock = clock
+        self._recent: dict[tuple[int, int, int], tuple[Command, int, float]] = {}
+        self.acks: list[tuple[int, int]] = []  # (command, result) of every ACK sent
+
+    def for_us(self, target_system: int, target_component: int | None) -> bool:
+        return target_system in (0, self.sysid) and (target_component is None or target_component in (0, self.compid))
+
+    def handle(self, msg: mavlink.MAVLink_message, peer: Peer) -> bool:
+        t = msg.get_type()
+        if t == "COMMAND_LONG":
+            cmd = from_long(msg)
+        elif t == "COMMAND_INT":
+            cmd = from_int(msg)
+        elif t == "SET_MODE":
+            if self.for_us(msg.target_system, None):
+                self._ack(peer, M.MAV_CMD_DO_SET_MODE, self._set_mode_message(msg))
+            return True
+        else:
+            return False
+        if not self.for_us(msg.target_system, msg.target_component):
+            return True
+        key = (peer.sysid, peer.compid, cmd.command)
+        now = self.clock()
+        cached = self._recent.get(key)
+        if (cmd.command not in QUERIES and cached is not None and _same(cached[0], cmd)
+                and now - cached[2] < DEDUP_WINDOW_S):
+            self._ack(peer, cmd.command, cached[1])  # a resend: same answer, no second action
+            return True
+        result, after = self.execute(cmd, peer)
+        self._recent[key] = (cmd, result, now)
+        self._ack(peer, cmd.command, result)
+        for m in after:
+            self.send(peer, m)
+        return True
+
+    def _ack(self, peer: Peer, command: int, result: int) -> None:
+        self.acks.append((command, result))
+        self.send(peer, M.MAVLink_command_ack_message(command, result, 0, 0, peer.sysid, peer.compid))
+
+    def _set_mode_message(self, msg: mavlink.MAVLink_message) -> int:
+        """SET_MODE (11), as QGroundControl sends it: custom_mode in PX4 encoding."""
+        if not msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return M.MAV_RESULT_DENIED
+        mode = mode_from_custom(msg.custom_mode)
+        if mode is None:
+            self.commander.statustext(M.MAV_SEVERITY_WARNING, f"Mode {msg.custom_mode} unsupported")
+            return M.MAV_RESULT_DENIED
+        return self.commander.set_mode(mode)
+
+    def execute(self, cmd: Command, peer: Peer) -> tuple[int, list[mavlink.MAVLink_message]]:
+        """MAV_RESULT and the messages to send after the ACK."""
+        c = self.commander
+        p1, p2, p3, p4 = cmd.params
+        k = cmd.command
+        if k == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            force = p2 == FORCE_MAGIC
+            return (c.arm(force) if p1 >= 0.5 else c.disarm(force)), []
+        if k == M.MAV_CMD_NAV_TAKEOFF:
+            return c.takeoff(self._altitude_above_home(cmd), p4), []
+        if k == M.MAV_CMD_NAV_LAND:
+            frame = cmd.frame if cmd.frame in GLOBAL_FRAMES + LOCAL_FRAMES else M.MAV_FRAME_MISSION
+            return c.land(cmd.x, cmd.y, frame, p4), []
+        if k == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return c.return_to_launch(), []
+        if k == M.MAV_CMD_MISSION_START:
+            first = 0 if math.isnan(p1) else int(p1)
+            return c.start_mission(first), []
+        if k == M.MAV_CMD_DO_SET_MODE:
+            mode = mode_from_do_set_mode(p2, p3)
+            if mode is None:
+                c.statustext(M.MAV_SEVERITY_WARNING, f"Mode {p2:g}/{p3:g} unsupported")
+                return M.MAV_RESULT_DENIED, []
+            return c.set_mode(mode), []
+        if k == M.MAV_CMD_DO_REPOSITION:
+            frame = cmd.frame if cmd.frame in GLOBAL_FRAMES + LOCAL_FRAMES else M.MAV_FRAME_GLOBAL
+            item = MissionItem(0, frame, k, x=cmd.x, y=cmd.y, z=cmd.z)
+            return c.reposition(item, p4), []
+        if k == M.MAV_CMD_DO_SET_MISSION_CURRENT:
+            reason = c.set_current_item(int(p1)) if math.isfinite(p1) else "no such item"
+            if reason is not None:
+                c.statustext(M.MAV_SEVERITY_WARNING, f"Set current item failed: {reason}")
+                return M.MAV_RESULT_DENIED, []
+            return M.MAV_RESULT_ACCEPTED, []
+        if k == M.MAV_CMD_DO_CHANGE_SPEED:
+            if not (math.isfinite(p2) and 0.0 < p2 <= MAX_SPEED_M_S):
+                return (M.MAV_RESULT_ACCEPTED if p2 in (-1.0, -2.0) else M.MAV_RESULT_DENIED), []
+            s = c.settings
+            if p1 == 2:
+                s.climb_speed = p2
+            elif p1 == 3:
+                s.descent_speed = p2
+            else:
+                s.cruise_speed = p2
+            return M.MAV_RESULT_ACCEPTED, []
+        if k == M.MAV_CMD_GET_HOME_POSITION:
+            return self._request(M.MAVLINK_MSG_ID_HOME_POSITION)
+        if k == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            return self._request(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        if k == M.MAV_CMD_REQUEST_MESSAGE:
+            return self._request(int(p1) if math.isfinite(p1) else -1)
+        if k == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            return self._set_interval(peer, p1, p2), []
+        if k == M.MAV_CMD_GET_MESSAGE_INTERVAL:
+            mid = int(p1) if math.isfinite(p1) else -1
+            sched = self.schedulers[peer.link]
+            iv = sched.intervals.get(mid) if mid in STREAMABLE else 0
+            interval_us = 0 if mid not in STREAMABLE else (-1 if iv is None else int(round(iv * 1e6)))
+            return M.MAV_RESULT_ACCEPTED, [M.MAVLink_message_interval_message(max(mid, 0), interval_us)]
+        return M.MAV_RESULT_UNSUPPORTED, []
+
+    def _altitude_above_home(self, cmd: Command) -> float:
+        """NAV_TAKEOFF altitude above home: COMMAND_LONG p7 as is; COMMAND_INT z in its frame."""
+        z = cmd.z
+        if math.isnan(z) or cmd.frame == M.MAV_FRAME_GLOBAL:  # COMMAND_LONG (see the module docstring)
+            return z
+        if cmd.frame in GLOBAL_AMSL_FRAMES:
+            return z - self.telemetry.ltp.home.alt_m
+        if cmd.frame in LOCAL_FRAMES:
+            return -z
+        return z
+
+    def _request(self, msg_id: int) -> tuple[int, list[mavlink.MAVLink_message]]:
+        if msg_id not in ON_REQUEST:
+            return M.MAV_RESULT_DENIED, []
+        if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
+            return M.MAV_RESULT_ACCEPTED, []  # it goes out every second anyway
+        msgs = self.telemetry.build(msg_id, self.commander.last)
+        if msgs is None:
+            return M.MAV_RESULT_TEMPORARILY_REJECTED, []
+        return M.MAV_RESULT_ACCEPTED, msgs
+
+    def _set_interval(self, peer: Peer, p1: float, p2: float) -> int:
+        mid = int(p1) if math.isfinite(p1) else -1
+        if mid not in STREAMABLE or not math.isfinite(p2):
+            return M.MAV_RESULT_DENIED
+        sched = self.schedulers[peer.link]
+        if p2 == 0:
+            sched.reset_to_default(mid)
+        elif p2 < 0:
+            sched.set_interval(mid, None)
+        else:
+            sched.set_interval(mid, p2 * 1e-6)
+        return M.MAV_RESULT_ACCEPTED
+
+
+def _same(a: Command, b: Command) -> bool:
+    """Same command content (NaN equal to NaN)."""
+    def eq(u: float, v: float) -> bool:
+        return u == v or (math.isnan(u) and math.isnan(v))
+    return (all(eq(u, v) for u, v in zip(a.params, b.params)) and eq(a.x, b.x) and eq(a.y, b.y)
+            and eq(a.z, b.z) and a.frame == b.frame)

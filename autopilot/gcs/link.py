@@ -1,0 +1,257 @@
+"""`GcsLink`: the UDP endpoints of the GCS link and the dispatch of what arrives on them.
+
+Endpoints as PX4 SITL has them: the autopilot binds 127.0.0.1:18570 and sends to :14550
+(ground stations, control streams at 10 Hz), binds :14580 and sends to :14540 (APIs such as
+MAVSDK, control streams at 50 Hz); `--instance N` adds N to all four ports. Each endpoint
+sends to the default remote until someone talks to it, then to the source address of the
+last packet received (so a client on any port is answered).
+
+Threading: none. `poll()` never blocks (non-blocking sockets, a bounded amount of work:
+at most MAX_DATAGRAMS_PER_POLL received and BURST queued messages sent per call; what one
+poll sends to an endpoint is packed into as few datagrams as fit 1472 bytes), and the
+fixed-rate loop calls it between control ticks, after the actuator answer has gone out.
+Why not a thread: the GIL would let a link thread hold the control loop off for up to
+the interpreter's switch interval (5 ms), ten times the real-time budget of 0.5 ms p99
+period error, and every Commander change would need locking; between ticks, the Commander
+changes only at tick boundaries, which also keeps lockstep flights reproducible.
+"""
+from __future__ import annotations
+
+import socket
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.gcs.commander import Commander
+from autopilot.gcs.commands import CommandHandler
+from autopilot.gcs.mission import MissionProtocol, Peer
+from autopilot.gcs.mission_executor import check_reachable
+from autopilot.gcs.modes import base_mode
+from autopilot.gcs.params import ParamProtocol, build_table
+from autopilot.gcs.telemetry import CONTROL_STREAMS, StreamScheduler, Telemetry, control_intervals
+from autopilot.sim_link_messages import encode, new_codec
+
+GCS_BIND_PORT, GCS_REMOTE_PORT, GCS_RATE_HZ = 18570, 14550, 10.0
+API_BIND_PORT, API_REMOTE_PORT, API_RATE_HZ = 14580, 14540, 50.0
+HEARTBEAT_PERIOD_S = 1.0
+MAX_DATAGRAMS_PER_POLL = 64
+MAX_DATAGRAM = 1472  # bytes: one Ethernet MTU of UDP payload
+BURST = 20
+_TARGETED = {  # message type → has target_component
+    "MISSION_COUNT": True, "MISSION_ITEM_INT": True, "MISSION_ITEM": True, "MISSION_REQUEST_LIST": True,
+    "MISSION_REQUEST_INT": True, "MISSION_REQUEST": True, "MISSION_CLEAR_ALL": True, "MISSION_SET_CURRENT": True,
+    "MISSION_ACK": True, "PARAM_REQUEST_LIST": True, "PARAM_REQUEST_READ": True, "PARAM_SET": True,
+    "SET_POSITION_TARGET_LOCAL_NED": True,
+}
+
+
+@dataclass(frozen=True)
+class EndpointConfig:
+    """One UDP endpoint: where it binds, where it sends until someone talks, its control-stream rate."""
+
+    bind_host: str
+    bind_port: int
+    remote_host: str
+    remote_port: int
+    rate_hz: float = API_RATE_HZ
+
+    def __str__(self) -> str:
+        return f"udp:{self.bind_host}:{self.bind_port}:{self.remote_host}:{self.remote_port}:{self.rate_hz:g}"
+
+
+def default_endpoints(instance: int = 0, host: str = "127.0.0.1") -> list[EndpointConfig]:
+    """PX4 SITL's pair, every port offset by the instance number."""
+    n = instance
+    return [EndpointConfig(host, GCS_BIND_PORT + n, host, GCS_REMOTE_PORT + n, GCS_RATE_HZ),
+            EndpointConfig(host, API_BIND_PORT + n, host, API_REMOTE_PORT + n, API_RATE_HZ)]
+
+
+def parse_endpoint(text: str) -> EndpointConfig:
+    """`udp:BIND_HOST:BIND_PORT:REMOTE_HOST:REMOTE_PORT[:RATE_HZ]` (rate of the control streams, default 50)."""
+    parts = text.strip().split(":")
+    if parts[0] != "udp" or len(parts) not in (5, 6):
+        raise ValueError(f"GCS endpoint must be udp:BIND_HOST:BIND_PORT:REMOTE_HOST:REMOTE_PORT[:RATE_HZ], "
+                         f"got {text!r}")
+    try:
+        bind_port, remote_port = int(parts[2]), int(parts[4])
+        rate = float(parts[5]) if len(parts) == 6 else API_RATE_HZ
+    except ValueError as exc:
+        raise ValueError(f"GCS endpoint ports must be integers and the rate a number, got {text!r}") from exc
+    if not (0 <= bind_port < 65536 and 0 < remote_port < 65536):
+        raise ValueError(f"GCS endpoint ports out of range in {text!r}")
+    if not rate >= 0:
+        raise ValueError(f"GCS endpoint rate must be >= 0 Hz, got {text!r}")
+    return EndpointConfig(parts[1], bind_port, parts[3], remote_port, rate)
+
+
+class UdpEndpoint:
+    """A bound UDP socket answering the last sender (or its default remote), with its own MAVLink codec."""
+
+    def __init__(self, name: str, cfg: EndpointConfig, sysid: int, compid: int) -> None:
+        self.name = name
+        self.cfg = cfg
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        self.sock.bind((cfg.bind_host, cfg.bind_port))
+        self.address = self.sock.getsockname()
+        self.remote: tuple[str, int] = (cfg.remote_host, cfg.remote_port)
+        self.peer: tuple[str, int] | None = None
+        self.codec = new_codec(sysid, compid)
+        self.queue: deque[mavlink.MAVLink_message] = deque()
+        self._pending: list[bytearray] = []
+        self.sent = 0
+        self.received = 0
+
+    def receive(self) -> list[mavlink.MAVLink_message]:
+        out: list[mavlink.MAVLink_message] = []
+        for _ in range(MAX_DATAGRAMS_PER_POLL):
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # ICMP port unreachable from a remote not listening
+                continue
+            self.peer = addr
+            try:
+                msgs = self.codec.parse_buffer(data) or []
+            except mavlink.MAVError:
+                continue
+            for m in msgs:
+                if m.get_type() != "BAD_DATA":
+                    self.received += 1
+                    out.append(m)
+        return out
+
+    def send(self, msg: mavlink.MAVLink_message) -> None:
+        """Queue one message for the next `flush` (messages of one poll share datagrams, as PX4 does)."""
+        buf = encode(self.codec, msg)
+        if self._pending and len(self._pending[-1]) + len(buf) <= MAX_DATAGRAM:
+            self._pending[-1] += buf
+        else:
+            self._pending.append(bytearray(buf))
+        self.sent += 1
+
+    def flush(self) -> None:
+        """Send the queued datagrams (best effort: nobody listening, or a full buffer, loses them)."""
+        dest = self.peer or self.remote
+        for datagram in self._pending:
+            try:
+                self.sock.sendto(datagram, dest)
+            except OSError:
+                pass
+        self._pending.clear()
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class GcsLink:
+    """The GCS endpoints, the protocol state machines over them and the telemetry streams."""
+
+    def __init__(self, commander: Commander, endpoints: list[EndpointConfig], sysid: int = 1,
+                 compid: int = mavlink.MAV_COMP_ID_AUTOPILOT1, clock: Callable[[], float] = time.monotonic,
+                 loop_stats: Callable[[], dict[str, float]] | None = None) -> None:
+        self.commander = commander
+        self.sysid = sysid
+        self.compid = compid
+        self.clock = clock
+        self.endpoints = {f"ep{i}": UdpEndpoint(f"ep{i}", cfg, sysid, compid) for i, cfg in enumerate(endpoints)}
+        self.schedulers = {name: StreamScheduler(control_intervals(ep.cfg.rate_hz))
+                           for name, ep in self.endpoints.items()}
+        self.telemetry = Telemetry(commander, commander.ltp, sysid, loop_stats)
+        rates = {f"SR{i}_HZ": (ep.cfg.rate_hz, self._rate_setter(name))
+                 for i, (name, ep) in enumerate(self.endpoints.items())}
+        controller = commander.controller
+        table = build_table(controller, commander.settings,
+                            on_mass=lambda m: setattr(commander, "weight_N", m * controller.airframe.gravity),
+                            stream_rates=rates)
+        self.params = ParamProtocol(table, self.send, self.queue, commander.statustext)
+        self.missions = MissionProtocol(commander.store, self.send, deny_change=commander.deny_mission_change,
+                                        check_mission=lambda items: check_reachable(items, commander.ltp),
+                                        set_current=commander.set_current_item, statustext=commander.statustext,
+                                        clock=clock)
+        self.commands = CommandHandler(commander, self.telemetry, self.schedulers, self.send, sysid, compid, clock)
+        self._next_heartbeat = 0.0
+        self._last_snapshot: object | None = None
+
+    def _rate_setter(self, name: str) -> Callable[[float], None]:
+        def apply(hz: float) -> None:
+            for mid in CONTROL_STREAMS:
+                self.schedulers[name].set_default(mid, 1.0 / hz if hz > 0 else None)
+        return apply
+
+    def describe(self) -> str:
+        return ", ".join(f"{ep.address[0]}:{ep.address[1]} -> {ep.remote[0]}:{ep.remote[1]} "
+                         f"({ep.cfg.rate_hz:g} Hz)" for ep in self.endpoints.values())
+
+    # --- output -------------------------------------------------------------------------
+    def send(self, peer: Peer, msg: mavlink.MAVLink_message) -> None:
+        self.endpoints[peer.link].send(msg)
+
+    def queue(self, peer: Peer, msgs: list[mavlink.MAVLink_message]) -> None:
+        self.endpoints[peer.link].queue.extend(msgs)
+
+    def broadcast(self, msg: mavlink.MAVLink_message) -> None:
+        for ep in self.endpoints.values():
+            ep.send(msg)
+
+    def heartbeat(self) -> mavlink.MAVLink_heartbeat_message:
+        c = self.commander
+        return mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_OCTOROTOR, mavlink.MAV_AUTOPILOT_GENERIC, base_mode(c.armed, c.mode),
+            c.mode.custom_mode, mavlink.MAV_STATE_ACTIVE if c.armed else mavlink.MAV_STATE_STANDBY, 3)
+
+    # --- the loop's call ----------------------------------------------------------------
+    def poll(self) -> None:
+        """Receive and dispatch, run timeouts and failsafes, send heartbeat, streams, events and bursts."""
+        now = self.clock()
+        for ep in self.endpoints.values():
+            for msg in ep.receive():
+                self.dispatch(msg, Peer(ep.name, msg.get_srcSystem(), msg.get_srcComponent()), now)
+        self.missions.poll()
+        c = self.commander
+        c.poll_wall(now)
+        if now >= self._next_heartbeat:
+            self.broadcast(self.heartbeat())
+            self._next_heartbeat = now + HEARTBEAT_PERIOD_S
+        snap = c.last
+        if snap is not None and snap is not self._last_snapshot:
+            self._last_snapshot = snap
+            for name, ep in self.endpoints.items():
+                for mid in self.schedulers[name].due(snap.t):
+                    for msg in self.telemetry.build(mid, snap) or ():
+                        ep.send(msg)
+        if c.outbox:
+            events, c.outbox = c.outbox, []
+            for msg in events:
+                self.broadcast(msg)
+        for ep in self.endpoints.values():
+            for _ in range(min(BURST, len(ep.queue))):
+                ep.send(ep.queue.popleft())
+            ep.flush()
+
+    def dispatch(self, msg: mavlink.MAVLink_message, peer: Peer, now: float) -> None:
+        """Route one message to its protocol (messages for other systems or components are ignored)."""
+        if peer.sysid == self.sysid and peer.compid == self.compid:
+            return  # our own, echoed
+        t = msg.get_type()
+        if t == "HEARTBEAT":
+            if peer.sysid != self.sysid:
+                self.commander.gcs_heartbeat(now)
+            return
+        if t in _TARGETED:
+            if not self.commands.for_us(msg.target_system, msg.target_component):
+                return
+            if t == "SET_POSITION_TARGET_LOCAL_NED":
+                self.commander.offboard_setpoint(msg, now)
+            elif not self.missions.handle(msg, peer):
+                self.params.handle(msg, peer)
+            return
+        self.commands.handle(msg, peer)
+
+    def close(self) -> None:
+        for ep in self.endpoints.values():
+            ep.close()

@@ -1,0 +1,244 @@
+"""The zenoh telemetry schema "octo.telemetry/1": key expressions and MAVLink -> JSON payloads.
+
+Pure functions, no sockets: `convert(msg)` turns one MAVLink message from the autopilot into
+(key suffix, fields) pairs in SI units; the bridge (gcs_tools.zenoh_bridge) adds the envelope
+and publishes. docs/ZENOH.md documents every topic and field.
+
+Keys (sysid = the vehicle's MAVLink system id):
+
+    octo/<sysid>/telemetry/<topic>   high-rate state, one sample per MAVLink message
+    octo/<sysid>/status              armed, mode, landed, mission progress, link health
+    octo/<sysid>/mission             mission progress (MISSION_CURRENT, MISSION_ITEM_REACHED)
+    octo/<sysid>/alive               liveliness token while the vehicle's heartbeats arrive
+
+Every payload is a JSON object (encoding application/json) with the envelope
+`schema`, `sysid`, `topic`, `t_sim_s` (the autopilot's simulated time of the sample; for
+messages without a time stamp, the latest one seen from that vehicle) and `t_wall_s` (Unix
+time when the bridge received the message, for latency measurement). NaN is sent as null.
+"""
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Iterable
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+SCHEMA = "octo.telemetry/1"
+KEY_ROOT = "octo"
+ENCODING = "application/json"
+CONTROLLER_CHANNELS = ("x", "y", "roll", "pitch", "z", "yaw")
+WRENCH_NAMES = ("T_cmd", "tau_roll", "tau_pitch", "tau_yaw")
+ABSMC_ARRAY_NAME = "ABSMC"
+ABSMC_ARRAY_ID = 1
+N_ROTORS = 8
+
+# PX4 custom_mode = main << 16 | sub << 24 (MAVSDK decodes every non-ArduPilot autopilot so).
+PX4_MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
+                  7: "STABILIZED", 8: "RATTITUDE"}
+PX4_AUTO_SUB_MODES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND",
+                      8: "FOLLOW_TARGET", 9: "PRECLAND"}
+PX4_MAIN_AUTO = 4
+PX4_SUB_MISSION = 4
+LANDED_STATES = {0: "undefined", 1: "on_ground", 2: "in_air", 3: "takeoff", 4: "landing"}
+MISSION_STATES = {0: "unknown", 1: "no_mission", 2: "not_started", 3: "active", 4: "paused", 5: "complete"}
+SENSOR_BITS = {"gyro": 0x1, "accel": 0x2, "mag": 0x4, "baro": 0x8, "gps": 0x20, "prearm": 0x10000000}
+UINT16_MAX = 65535
+
+Fields = dict[str, Any]
+
+
+def telemetry_key(sysid: int | str, topic: str) -> str:
+    return f"{KEY_ROOT}/{sysid}/telemetry/{topic}"
+
+
+def status_key(sysid: int | str) -> str:
+    return f"{KEY_ROOT}/{sysid}/status"
+
+
+def mission_key(sysid: int | str) -> str:
+    return f"{KEY_ROOT}/{sysid}/mission"
+
+
+def alive_key(sysid: int | str) -> str:
+    return f"{KEY_ROOT}/{sysid}/alive"
+
+
+def px4_mode(main: int, sub: int = 0) -> int:
+    """custom_mode of a PX4 main/sub mode."""
+    return (main << 16) | (sub << 24)
+
+
+def mode_name(custom_mode: int) -> str:
+    """PX4 mode name of a custom_mode ("AUTO.MISSION", "OFFBOARD"), "MODE(n)" when unknown."""
+    main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+    name = PX4_MAIN_MODES.get(main)
+    if name is None or custom_mode & 0xFFFF:
+        return f"MODE({custom_mode})"
+    if main == PX4_MAIN_AUTO:
+        return f"AUTO.{PX4_AUTO_SUB_MODES.get(sub, str(sub))}"
+    return name
+
+
+def enum_name(enum: str, value: int, prefix: str = "") -> str:
+    """Name of a MAVLink enum value without its prefix ("DENIED" for MAV_RESULT 2)."""
+    entry = mavlink.enums.get(enum, {}).get(value)
+    if entry is None:
+        return str(value)
+    return entry.name.removeprefix(prefix)
+
+
+def _num(v: float) -> float | None:
+    """A float for JSON: NaN and infinities become None."""
+    return v if math.isfinite(v) else None
+
+
+def _nums(values: Iterable[float]) -> list[float | None]:
+    return [v if math.isfinite(v) else None for v in values]
+
+
+def _ms(msg: Any) -> float:
+    return msg.time_boot_ms * 1e-3
+
+
+def _us(msg: Any) -> float:
+    return msg.time_usec * 1e-6
+
+
+def _position(msg: Any) -> Fields:
+    return {"x": msg.x, "y": msg.y, "z": msg.z, "vx": msg.vx, "vy": msg.vy, "vz": msg.vz}
+
+
+def _attitude(msg: Any) -> Fields:
+    return {"roll": msg.roll, "pitch": msg.pitch, "yaw": msg.yaw,
+            "p": msg.rollspeed, "q": msg.pitchspeed, "r": msg.yawspeed}
+
+
+def _reference(msg: Any) -> Fields:
+    return {"x": _num(msg.x), "y": _num(msg.y), "z": _num(msg.z),
+            "vx": _num(msg.vx), "vy": _num(msg.vy), "vz": _num(msg.vz),
+            "ax": _num(msg.afx), "ay": _num(msg.afy), "az": _num(msg.afz),
+            "yaw": _num(msg.yaw), "yaw_rate": _num(msg.yaw_rate),
+            "type_mask": msg.type_mask, "frame": msg.coordinate_frame}
+
+
+def _actuators(msg: Any) -> Fields:
+    a = list(msg.actuator)
+    n = N_ROTORS
+    return {"active": msg.active, "u": _nums(a[:n]), "thrust_N": _nums(a[n:2 * n]),
+            "omega_rad_s": _nums(a[2 * n:3 * n])}
+
+
+def _controller(msg: Any) -> Fields:
+    d = list(msg.data)
+    return {"s": _nums(d[0:6]), "gamma": _nums(d[6:12]), "error": _nums(d[12:18]),
+            "wrench": _nums(d[18:22]), "channels": list(CONTROLLER_CHANNELS)}
+
+
+def _debug(msg: Any) -> Fields:
+    return {"name": msg.name, "array_id": msg.array_id, "data": _nums(msg.data)}
+
+
+def _loop(msg: Any) -> Fields:
+    return {"name": msg.name, "value": _num(msg.value)}
+
+
+def _sys_status(msg: Any) -> Fields:
+    present, enabled, health = (msg.onboard_control_sensors_present, msg.onboard_control_sensors_enabled,
+                                msg.onboard_control_sensors_health)
+    return {
+        "sensors_present": present, "sensors_enabled": enabled, "sensors_health": health,
+        "healthy": {name: bool(present & bit and enabled & bit and health & bit) for name, bit in SENSOR_BITS.items()},
+        "load_pct": msg.load / 10.0,
+        "voltage_V": None if msg.voltage_battery == UINT16_MAX else msg.voltage_battery / 1000.0,
+        "current_A": None if msg.current_battery == -1 else msg.current_battery / 100.0,
+        "battery_remaining_pct": None if msg.battery_remaining == -1 else msg.battery_remaining,
+        "drop_rate_pct": msg.drop_rate_comm / 100.0, "errors_comm": msg.errors_comm,
+    }
+
+
+def _global_position(msg: Any) -> Fields:
+    return {"lat_deg": msg.lat * 1e-7, "lon_deg": msg.lon * 1e-7, "alt_m": msg.alt * 1e-3,
+            "relative_alt_m": msg.relative_alt * 1e-3, "vn": msg.vx * 1e-2, "ve": msg.vy * 1e-2,
+            "vd": msg.vz * 1e-2, "heading_rad": None if msg.hdg == UINT16_MAX else math.radians(msg.hdg * 1e-2)}
+
+
+def _home(msg: Any) -> Fields:
+    return {"lat_deg": msg.latitude * 1e-7, "lon_deg": msg.longitude * 1e-7, "alt_m": msg.altitude * 1e-3,
+            "x": msg.x, "y": msg.y, "z": msg.z}
+
+
+def _extended_state(msg: Any) -> Fields:
+    return {"landed_state": msg.landed_state, "landed": LANDED_STATES.get(msg.landed_state, "undefined"),
+            "vtol_state": msg.vtol_state}
+
+
+def _statustext(msg: Any) -> Fields:
+    return {"severity": msg.severity, "severity_name": enum_name("MAV_SEVERITY", msg.severity, "MAV_SEVERITY_"),
+            "text": msg.text}
+
+
+# MAVLink message type -> (topic, time stamp or None, fields). Docs: docs/ZENOH.md.
+TELEMETRY: dict[str, tuple[str, Callable[[Any], float] | None, Callable[[Any], Fields]]] = {
+    "LOCAL_POSITION_NED": ("position", _ms, _position),
+    "ATTITUDE": ("attitude", _ms, _attitude),
+    "POSITION_TARGET_LOCAL_NED": ("reference", _ms, _reference),
+    "ACTUATOR_OUTPUT_STATUS": ("actuators", _us, _actuators),
+    "NAMED_VALUE_FLOAT": ("loop", _ms, _loop),
+    "SYS_STATUS": ("sys_status", None, _sys_status),
+    "GLOBAL_POSITION_INT": ("global_position", _ms, _global_position),
+    "HOME_POSITION": ("home", lambda m: _us(m) if m.time_usec else None, _home),
+    "EXTENDED_SYS_STATE": ("extended_state", None, _extended_state),
+    "STATUSTEXT": ("statustext", None, _statustext),
+}
+TOPICS = (*(spec[0] for spec in TELEMETRY.values()), "controller", "debug")
+
+
+def convert(msg: Any) -> tuple[str, float | None, Fields] | None:
+    """(telemetry topic, t_sim_s or None, fields) of a MAVLink message, or None if it is not telemetry.
+
+    DEBUG_FLOAT_ARRAY named "ABSMC" (array_id 1) is the controller topic: s, gamma, error (6 each,
+    channel order CONTROLLER_CHANNELS) and the commanded wrench [T, tau_roll, tau_pitch, tau_yaw];
+    other DEBUG_FLOAT_ARRAYs go to the debug topic.
+    """
+    kind = msg.get_type()
+    if kind == "DEBUG_FLOAT_ARRAY":
+        if msg.name == ABSMC_ARRAY_NAME and msg.array_id == ABSMC_ARRAY_ID:
+            return "controller", _us(msg), _controller(msg)
+        return "debug", _us(msg), _debug(msg)
+    spec = TELEMETRY.get(kind)
+    if spec is None:
+        return None
+    topic, stamp, fields = spec
+    return topic, stamp(msg) if stamp is not None else None, fields(msg)
+
+
+def heartbeat_fields(msg: Any) -> Fields:
+    """Status fields from an autopilot HEARTBEAT."""
+    return {
+        "armed": bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED),
+        "mode": mode_name(msg.custom_mode) if msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        else f"BASE({msg.base_mode})",
+        "custom_mode": msg.custom_mode, "base_mode": msg.base_mode,
+        "system_status": enum_name("MAV_STATE", msg.system_status, "MAV_STATE_"),
+        "mav_type": msg.type, "autopilot": msg.autopilot,
+    }
+
+
+def envelope(sysid: int, topic: str, t_sim_s: float | None, t_wall_s: float, fields: Fields) -> Fields:
+    """The full payload: schema envelope then the topic's fields."""
+    return {"schema": SCHEMA, "sysid": sysid, "topic": topic, "t_sim_s": t_sim_s, "t_wall_s": t_wall_s, **fields}
+
+
+def encode(payload: Fields) -> bytes:
+    """Compact JSON bytes of a payload (NaN must already be None)."""
+    return json.dumps(payload, separators=(",", ":"), allow_nan=False).encode()
+
+
+def decode(data: bytes) -> Fields:
+    """Parse a payload and check its schema; raises ValueError on anything else."""
+    payload = json.loads(data)
+    if not isinstance(payload, dict) or payload.get("schema") != SCHEMA:
+        raise ValueError(f"not an {SCHEMA} payload")
+    return payload

@@ -1,0 +1,682 @@
+"""A pymavlink ground client for the autopilot: connect, missions, commands, progress.
+
+The protocol state machines (`MissionUpload`, `MissionDownload`, `MissionClear`,
+`CommandTransfer`) take messages and the time and return the messages to send; they own no
+socket, so tests drive them directly. `Vehicle` wires them to a pymavlink connection, sends
+the ground station's HEARTBEAT at 1 Hz, and bounds every wait with a timeout.
+
+Mission transfers follow the MAVLink mission protocol as MAVSDK does it: MISSION_COUNT ->
+MISSION_REQUEST_INT per item -> MISSION_ITEM_INT -> MISSION_ACK, 0.5 s timeouts, 5 retries
+per step (the count is resent; once items flow the vehicle re-requests what it missed, and a
+repeat of the last item sent asks a vehicle whose final MISSION_ACK was lost for it again).
+Every MAV_MISSION_RESULT and MAV_RESULT other than success raises an exception that names it.
+"""
+from __future__ import annotations
+
+import errno
+import math
+import os
+import socket
+import time
+from collections import deque
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+os.environ.setdefault("MAVLINK20", "1")  # pymavlink's switch for MAVLink 2 framing, read at import
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # mavutil was imported before MAVLINK20 was set
+    mavutil.set_dialect("common")
+
+from gcs_tools.missions import MissionItem, command_name, numbered  # noqa: E402
+from gcs_tools.telemetry_schema import (  # noqa: E402
+    PX4_MAIN_AUTO, PX4_SUB_MISSION, enum_name, mode_name)
+
+DEFAULT_CONNECT = "udpin:127.0.0.1:14540"  # the autopilot's API endpoint (PX4 SITL style)
+SCRIPT_SYSTEM_ID = 245  # MAVSDK's id for a ground script; ground stations use 255
+GCS_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER  # 190
+AUTOPILOT_COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1
+TRANSFER_TIMEOUT_S = 0.5
+TRANSFER_RETRIES = 5
+COMMAND_TIMEOUT_S = 0.5
+COMMAND_RETRIES = 4  # MAVSDK/MAVProxy resend a command 4 times, 0.5 s apart
+COMMAND_IN_PROGRESS_TIMEOUT_S = 10.0
+HEARTBEAT_PERIOD_S = 1.0
+DISARM_GRACE_S = 2.0  # a vehicle that disarms on touchdown may report the last item just after
+ARM_MAGIC_FORCE = 21196
+MISSION = mavlink.MAV_MISSION_TYPE_MISSION
+Message = Any
+
+
+class VehicleError(Exception):
+    """Base class of the client's errors; str() is one line for people."""
+
+
+class VehicleTimeout(VehicleError):
+    """A bounded wait ran out."""
+
+
+class LinkError(VehicleError):
+    """The MAVLink connection could not be opened."""
+
+
+class MissionTransferError(VehicleError):
+    """The vehicle answered a mission transfer with a MAV_MISSION_RESULT other than ACCEPTED."""
+
+    def __init__(self, operation: str, result: int, where: str = "") -> None:
+        self.operation = operation
+        self.result = result
+        self.result_name = enum_name("MAV_MISSION_RESULT", result)
+        entry = mavlink.enums["MAV_MISSION_RESULT"].get(result)
+        description = entry.description.rstrip(".") if entry is not None and entry.description else "unknown result"
+        super().__init__(f"mission {operation} refused{where}: {self.result_name} ({description})")
+
+
+class MissionProtocolError(VehicleError):
+    """The vehicle broke the mission protocol (asked for an item that does not exist, acked early)."""
+
+
+class CommandError(VehicleError):
+    """A COMMAND_ACK with a MAV_RESULT other than ACCEPTED; carries the vehicle's STATUSTEXT reason."""
+
+    def __init__(self, command: int, result: int, reason: str = "") -> None:
+        self.command = command
+        self.result = result
+        self.result_name = enum_name("MAV_RESULT", result)
+        text = f"{command_name(command)} refused: {self.result_name}"
+        super().__init__(text + (f"; vehicle says: {reason}" if reason else ""))
+
+
+# --- Protocol state machines (no I/O) -------------------------------------------------------
+
+class Transfer:
+    """A request/response exchange with per-step timeouts and retries.
+
+    start(now) and handle(msg, now) return the messages to send; poll(now) returns what to
+    resend after a timeout and raises VehicleTimeout once the retries of a step are used up.
+    """
+
+    operation = "transfer"
+
+    def __init__(self, target_system: int, target_component: int, timeout_s: float, retries: int) -> None:
+        self.target_system = target_system
+        self.target_component = target_component
+        self.timeout_s = timeout_s
+        self.retries = retries
+        self.done = False
+        self.deadline = math.inf
+        self._retries_left = retries
+
+    def start(self, now: float) -> list[Message]:
+        self._progress(now)
+        return self._first()
+
+    def poll(self, now: float) -> list[Message]:
+        if self.done or now < self.deadline:
+            return []
+        if self._retries_left <= 0:
+            raise VehicleTimeout(f"{self.operation}: {self._waiting_for()} did not come after "
+                                 f"{self.retries + 1} tries {self.timeout_s:g} s apart")
+        self._retries_left -= 1
+        self.deadline = now + self.timeout_s
+        return self._resend()
+
+    def handle(self, msg: Message, now: float) -> list[Message]:
+        raise NotImplementedError
+
+    def _progress(self, now: float) -> None:
+        """The exchange moved on: a fresh timeout and a full set of retries."""
+        self._retries_left = self.retries
+        self.deadline = now + self.timeout_s
+
+    def _finish(self) -> None:
+        self.done = True
+        self.deadline = math.inf
+
+    def _first(self) -> list[Message]:
+        raise NotImplementedError
+
+    def _resend(self) -> list[Message]:
+        raise NotImplementedError
+
+    def _waiting_for(self) -> str:
+        raise NotImplementedError
+
+
+def _is_mission(msg: Message) -> bool:
+    return getattr(msg, "mission_type", MISSION) == MISSION
+
+
+class MissionUpload(Transfer):
+    """Upload: MISSION_COUNT, then one MISSION_ITEM_INT per request, until MISSION_ACK."""
+
+    operation = "mission upload"
+
+    def __init__(self, items: Sequence[MissionItem], target_system: int, target_component: int = AUTOPILOT_COMPONENT_ID,
+                 timeout_s: float = TRANSFER_TIMEOUT_S, retries: int = TRANSFER_RETRIES,
+                 progress: Callable[[int, int], None] | None = None) -> None:
+        super().__init__(target_system, target_component, timeout_s, retries)
+        self.items = numbered(items)
+        self.progress = progress
+        self.requested: set[int] = set()
+        self.last_sent: int | None = None
+        self.requests = 0
+
+    def _count(self) -> Message:
+        return mavlink.MAVLink_mission_count_message(self.target_system, self.target_component,
+                                                     len(self.items), MISSION)
+
+    def _item(self, seq: int) -> Message:
+        return self.items[seq].to_message(self.target_system, self.target_component)
+
+    def _first(self) -> list[Message]:
+        return [self._count()]
+
+    def _resend(self) -> list[Message]:
+        return [self._count()] if self.last_sent is None else [self._item(self.last_sent)]
+
+    def _waiting_for(self) -> str:
+        if self.last_sent is None:
+            return f"the first MISSION_REQUEST_INT after MISSION_COUNT {len(self.items)}"
+        if self.last_sent == len(self.items) - 1:
+            return "MISSION_ACK after the last item"
+        return f"MISSION_REQUEST_INT for item {self.last_sent + 1}"
+
+    def handle(self, msg: Message, now: float) -> list[Message]:
+        kind = msg.get_type()
+        if self.done or not _is_mission(msg):
+            return []
+        if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            seq = msg.seq
+            if seq >= len(self.items):
+                raise MissionProtocolError(f"{self.operation}: the vehicle asked for item {seq} of a "
+                                           f"{len(self.items)}-item mission")
+            self.requests += 1
+            if seq in self.requested:  # asked again: our item was lost; that uses up one try
+                if self._retries_left <= 0:
+                    raise VehicleTimeout(f"{self.operation}: the vehicle asked for item {seq} "
+                                         f"{self.retries + 1} times more without taking it")
+                self._retries_left -= 1
+                self.deadline = now + self.timeout_s
+            else:
+                self._progress(now)
+            self.requested.add(seq)
+            self.last_sent = seq
+            if self.progress is not None:
+                self.progress(len(self.requested), len(self.items))
+            return [self._item(seq)]
+        if kind == "MISSION_ACK":
+            if msg.type == mavlink.MAV_MISSION_ACCEPTED and self.items and self.last_sent is None:
+                return []  # a late ACK of an earlier transfer: a count is never accepted outright
+            if msg.type != mavlink.MAV_MISSION_ACCEPTED:
+                where = ("" if self.last_sent is None else
+                         f" at item {self.last_sent} ({self.items[self.last_sent].name})")
+                raise MissionTransferError("upload", msg.type, where)
+            if self.items and self.last_sent != len(self.items) - 1:
+                raise MissionProtocolError(f"{self.operation}: MISSION_ACK ACCEPTED after "
+                                           f"{len(self.requested)} of {len(self.items)} items")
+            self._finish()
+        return []
+
+
+class MissionDownload(Transfer):
+    """Download: MISSION_REQUEST_LIST -> MISSION_COUNT, MISSION_REQUEST_INT per item, MISSION_ACK."""
+
+    operation = "mission download"
+
+    def __init__(self, target_system: int, target_component: int = AUTOPILOT_COMPONENT_ID,
+                 timeout_s: float = TRANSFER_TIMEOUT_S, retries: int = TRANSFER_RETRIES) -> None:
+        super().__init__(target_system, target_component, timeout_s, retries)
+        self.count: int | None = None
+        self.items: list[MissionItem] = []
+
+    def _request(self) -> Message:
+        if self.count is None:
+            return mavlink.MAVLink_mission_request_list_message(self.target_system, self.target_component, MISSION)
+        return mavlink.MAVLink_mission_request_int_message(self.target_system, self.target_component,
+                                                           len(self.items), MISSION)
+
+    def _ack(self) -> Message:
+        return mavlink.MAVLink_mission_ack_message(self.target_system, self.target_component,
+                                                   mavlink.MAV_MISSION_ACCEPTED, MISSION)
+
+    def _first(self) -> list[Message]:
+        return [self._request()]
+
+    _resend = _first
+
+    def _waiting_for(self) -> str:
+        return "MISSION_COUNT" if self.count is None else f"MISSION_ITEM_INT {len(self.items)}"
+
+    def handle(self, msg: Message, now: float) -> list[Message]:
+        kind = msg.get_type()
+        if self.done or not _is_mission(msg):
+            return []
+        if kind == "MISSION_COUNT" and self.count is None:
+            self.count = msg.count
+            self._progress(now)
+            if self.count == 0:
+                self._finish()
+                return [self._ack()]
+            return [self._request()]
+        if kind in ("MISSION_ITEM_INT", "MISSION_ITEM") and self.count is not None and msg.seq == len(self.items):
+            self.items.append(MissionItem.from_message(msg))
+            self._progress(now)
+            if len(self.items) == self.count:
+                self._finish()
+                return [self._ack()]
+            return [self._request()]
+        if kind == "MISSION_ACK" and msg.type != mavlink.MAV_MISSION_ACCEPTED:
+            where = "" if self.count is None else f" at item {len(self.items)}"
+            raise MissionTransferError("download", msg.type, where)
+        return []
+
+
+class MissionClear(Transfer):
+    """MISSION_CLEAR_ALL -> MISSION_ACK."""
+
+    operation = "mission clear"
+
+    def _first(self) -> list[Message]:
+        return [mavlink.MAVLink_mission_clear_all_message(self.target_system, self.target_component, MISSION)]
+
+    _resend = _first
+
+    def _waiting_for(self) -> str:
+        return "MISSION_ACK"
+
+    def handle(self, msg: Message, now: float) -> list[Message]:
+        if self.done or msg.get_type() != "MISSION_ACK" or not _is_mission(msg):
+            return []
+        if msg.type != mavlink.MAV_MISSION_ACCEPTED:
+            raise MissionTransferError("clear", msg.type)
+        self._finish()
+        return []
+
+
+class CommandTransfer(Transfer):
+    """COMMAND_LONG -> COMMAND_ACK for the same command; resent with confirmation + 1 on timeout.
+
+    IN_PROGRESS keeps waiting (up to COMMAND_IN_PROGRESS_TIMEOUT_S without resending).
+    """
+
+    def __init__(self, command: int, params: Sequence[float], target_system: int,
+                 target_component: int = AUTOPILOT_COMPONENT_ID, timeout_s: float = COMMAND_TIMEOUT_S,
+                 retries: int = COMMAND_RETRIES, reason: Callable[[], str] = lambda: "") -> None:
+        super().__init__(target_system, target_component, timeout_s, retries)
+        if len(params) > 7:
+            raise ValueError(f"a command has at most 7 params, got {len(params)}")
+        self.command = command
+        self.params = [float(p) for p in params] + [0.0] * (7 - len(params))
+        self.confirmation = 0
+        self.operation = f"command {command_name(command)}"
+        self.result: int | None = None
+        self.reason = reason
+
+    def _send(self) -> list[Message]:
+        return [mavlink.MAVLink_command_long_message(self.target_system, self.target_component, self.command,
+                                                     self.confirmation, *self.params)]
+
+    def _first(self) -> list[Message]:
+        return self._send()
+
+    def _resend(self) -> list[Message]:
+        self.confirmation = min(self.confirmation + 1, 255)
+        return self._send()
+
+    def _waiting_for(self) -> str:
+        return "COMMAND_ACK"
+
+    def handle(self, msg: Message, now: float) -> list[Message]:
+        if self.done or msg.get_type() != "COMMAND_ACK" or msg.command != self.command:
+            return []
+        if msg.result == mavlink.MAV_RESULT_IN_PROGRESS:
+            self._retries_left = 0  # no resend while the vehicle works on it
+            self.deadline = now + COMMAND_IN_PROGRESS_TIMEOUT_S
+            return []
+        self.result = msg.result
+        self._finish()
+        if msg.result != mavlink.MAV_RESULT_ACCEPTED:
+            raise CommandError(self.command, msg.result, self.reason())
+        return []
+
+
+# --- The client ----------------------------------------------------------------------------
+
+def with_instance(connect: str, instance: int) -> str:
+    """The connection string with `instance` added to its port (PX4 SITL instance N: port + N)."""
+    if instance == 0:
+        return connect
+    head, sep, port = connect.rpartition(":")
+    if not sep or not port.isdigit():
+        raise ValueError(f"--instance needs a connection with a port, got {connect!r}")
+    return f"{head}:{int(port) + instance}"
+
+
+def _check_udp_port(connect: str) -> None:
+    """Refuse a UDP port another program already listens on: pymavlink binds with SO_REUSEADDR,
+    so without this check two programs would share the port and each see only part of the traffic."""
+    scheme, _, rest = connect.partition(":")
+    if scheme not in ("udpin", "udp"):
+        return
+    host, _, port_text = rest.rpartition(":")
+    if not port_text.isdigit() or int(port_text) == 0:
+        return
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.bind((host or "0.0.0.0", int(port_text)))
+    except OSError as exc:
+        if exc.errno == errno.EADDRINUSE:
+            raise LinkError(f"UDP port {port_text} is already in use by another program (another octo-gcs, "
+                            f"QGroundControl, MAVSDK?); stop it, use --instance, or connect to the other "
+                            f"endpoint (udpin:127.0.0.1:14550)") from None
+        raise LinkError(f"cannot bind {connect}: {exc.strerror}") from None
+    finally:
+        probe.close()
+
+
+def open_mavlink(connect: str, source_system: int = SCRIPT_SYSTEM_ID,
+                 source_component: int = GCS_COMPONENT_ID) -> Any:
+    """A pymavlink connection (MAVLink 2, common dialect) for a connection string.
+
+    udpin:HOST:PORT listens and answers the last sender; udpout:HOST:PORT sends first;
+    tcp:HOST:PORT connects (and reconnects); serial: /dev/ttyX[,BAUD] or DEVICE:BAUD as mavutil reads it.
+    """
+    _check_udp_port(connect)
+    try:
+        conn = mavutil.mavlink_connection(connect, source_system=source_system, source_component=source_component,
+                                          dialect="common", autoreconnect=True, retries=1)
+    except (OSError, ValueError) as exc:
+        raise LinkError(f"cannot open {connect}: {exc}") from None
+    conn.mav.robust_parsing = True
+    return conn
+
+
+@dataclass
+class VehicleState:
+    """What the client knows of the vehicle, updated from every message it receives."""
+
+    system_id: int | None = None
+    armed: bool = False
+    custom_mode: int = 0
+    mode: str = "unknown"
+    system_status: str = "unknown"
+    landed_state: int = mavlink.MAV_LANDED_STATE_UNDEFINED
+    mission_seq: int | None = None
+    mission_total: int | None = None
+    mission_state: int = 0
+    reached: list[int] = field(default_factory=list)
+    last_heartbeat: float = -math.inf
+    home: tuple[float, float, float] | None = None
+    altitude_m: float | None = None
+    t_sim_s: float | None = None
+    statustext: deque[tuple[float, int, str]] = field(default_factory=lambda: deque(maxlen=20))
+
+
+@dataclass(frozen=True)
+class ProgressEvent:
+    """A step of a flown mission, for progress lines."""
+
+    kind: str  # current, reached, mode, armed, landed, statustext
+    text: str
+    seq: int | None = None
+
+
+class Vehicle:
+    """A MAVLink connection to one autopilot (component 1), with bounded waits."""
+
+    def __init__(self, connect: str = DEFAULT_CONNECT, *, target_system: int | None = None,
+                 source_system: int = SCRIPT_SYSTEM_ID, source_component: int = GCS_COMPONENT_ID,
+                 heartbeat: bool = True, on_message: Callable[[Message], None] | None = None) -> None:
+        self.connect = connect
+        self.conn = open_mavlink(connect, source_system, source_component)
+        self.source_system = source_system
+        self.target_system = target_system
+        self.state = VehicleState(system_id=target_system)
+        self.send_heartbeat = heartbeat
+        self.listeners: list[Callable[[Message], None]] = [on_message] if on_message else []
+        self._next_heartbeat = 0.0
+
+    def __enter__(self) -> Vehicle:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self.conn.close()
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        """(host, port) this client's UDP socket is bound to."""
+        return self.conn.port.getsockname()
+
+    # -- receiving --------------------------------------------------------------------------
+
+    def send(self, msg: Message) -> None:
+        self.conn.mav.send(msg)
+
+    def _service(self, now: float) -> None:
+        if self.send_heartbeat and now >= self._next_heartbeat:
+            self._next_heartbeat = now + HEARTBEAT_PERIOD_S
+            self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                         mavlink.MAV_STATE_ACTIVE)
+
+    def _from_vehicle(self, msg: Message) -> bool:
+        src = msg.get_srcSystem()
+        if msg.get_srcComponent() != AUTOPILOT_COMPONENT_ID:
+            return False
+        if self.target_system is not None and src != self.target_system:
+            return False
+        target = getattr(msg, "target_system", 0)
+        return target in (0, self.source_system)
+
+    def _observe(self, msg: Message) -> None:
+        s = self.state
+        kind = msg.get_type()
+        if kind == "HEARTBEAT":
+            s.last_heartbeat = time.monotonic()
+            s.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            s.custom_mode = msg.custom_mode
+            s.mode = mode_name(msg.custom_mode)
+            s.system_status = enum_name("MAV_STATE", msg.system_status, "MAV_STATE_")
+        elif kind == "EXTENDED_SYS_STATE":
+            s.landed_state = msg.landed_state
+        elif kind == "MISSION_CURRENT":
+            s.mission_seq, s.mission_total, s.mission_state = msg.seq, msg.total, msg.mission_state
+        elif kind == "MISSION_ITEM_REACHED":
+            s.reached.append(msg.seq)
+        elif kind == "STATUSTEXT":
+            s.statustext.append((time.monotonic(), msg.severity, msg.text))
+        elif kind == "HOME_POSITION":
+            s.home = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+        elif kind == "LOCAL_POSITION_NED":
+            s.altitude_m, s.t_sim_s = -msg.z, msg.time_boot_ms * 1e-3
+
+    def poll(self, timeout: float) -> Message | None:
+        """The next message from the vehicle within timeout seconds (state and listeners updated), or None."""
+        deadline = time.monotonic() + max(0.0, timeout)
+        while True:
+            now = time.monotonic()
+            self._service(now)
+            msg = self.conn.recv_msg()
+            if msg is not None:
+                if msg.get_type() == "BAD_DATA" or not self._from_vehicle(msg):
+                    continue
+                self._observe(msg)
+                for listener in self.listeners:
+                    listener(msg)
+                return msg
+            remaining = deadline - now
+            if remaining <= 0:
+                return None
+            wait = min(remaining, self._next_heartbeat - now) if self.send_heartbeat else remaining
+            self.conn.select(max(wait, 0.0))
+
+    def wait_for(self, predicate: Callable[[Message | None], bool], timeout: float, what: str) -> None:
+        """Poll until predicate(msg) is true (it is also asked with None when nothing came); bounded."""
+        deadline = time.monotonic() + timeout
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise VehicleTimeout(f"{what}: not within {timeout:g} s")
+            if predicate(self.poll(min(remaining, 0.1))):
+                return
+
+    def wait_heartbeat(self, timeout: float = 30.0) -> VehicleState:
+        """Wait for a HEARTBEAT of an autopilot (component 1, not a GCS) and lock onto its system id."""
+        found: list[int] = []
+
+        def is_autopilot(msg: Message | None) -> bool:
+            if (msg is not None and msg.get_type() == "HEARTBEAT" and msg.type != mavlink.MAV_TYPE_GCS
+                    and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID):
+                found.append(msg.get_srcSystem())
+            return bool(found)
+        what = f"HEARTBEAT from an autopilot{'' if self.target_system is None else f' with system id {self.target_system}'}"
+        try:
+            self.wait_for(is_autopilot, timeout, what)
+        except VehicleTimeout:
+            raise VehicleTimeout(f"no {what} on {self.connect} within {timeout:g} s: is octo-autopilot "
+                                 f"running, and sending to this port?") from None
+        self.target_system = found[0]
+        self.state.system_id = self.target_system
+        return self.state
+
+    # -- exchanges --------------------------------------------------------------------------
+
+    def _target(self) -> int:
+        if self.target_system is None:
+            raise VehicleError("no vehicle yet: call wait_heartbeat() first")
+        return self.target_system
+
+    def run(self, transfer: Transfer) -> Transfer:
+        """Drive a protocol state machine to its end over this connection (bounded by its retries)."""
+        for out in transfer.start(time.monotonic()):
+            self.send(out)
+        while not transfer.done:
+            msg = self.poll(max(0.0, transfer.deadline - time.monotonic()))
+            now = time.monotonic()
+            out = transfer.handle(msg, now) if msg is not None else []
+            out += transfer.poll(now)
+            for m in out:
+                self.send(m)
+        return transfer
+
+    def _reason_since(self, start: float) -> Callable[[], str]:
+        return lambda: "; ".join(text for t, _, text in self.state.statustext if t >= start)
+
+    def command(self, command: int, *params: float, timeout_s: float = COMMAND_TIMEOUT_S,
+                retries: int = COMMAND_RETRIES) -> None:
+        """Send COMMAND_LONG until its COMMAND_ACK; raises CommandError unless ACCEPTED."""
+        t = CommandTransfer(command, params, self._target(), timeout_s=timeout_s, retries=retries,
+                            reason=self._reason_since(time.monotonic()))
+        self.run(t)
+
+    def arm(self) -> None:
+        self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+
+    def disarm(self, force: bool = False) -> None:
+        self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, ARM_MAGIC_FORCE if force else 0)
+
+    def set_mode(self, main: int, sub: int = 0) -> None:
+        """DO_SET_MODE with a PX4 main/sub mode (p1 custom-mode flag, armed bit as last seen)."""
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.state.armed else 0)
+        self.command(mavlink.MAV_CMD_DO_SET_MODE, base, main, sub)
+
+    def start_mission(self) -> None:
+        """MISSION_START (as MAVProxy does); DO_SET_MODE AUTO.MISSION (as MAVSDK does) if unsupported."""
+        try:
+            self.command(mavlink.MAV_CMD_MISSION_START, 0, 0)
+        except CommandError as exc:
+            if exc.result != mavlink.MAV_RESULT_UNSUPPORTED:
+                raise
+            self.set_mode(PX4_MAIN_AUTO, PX4_SUB_MISSION)
+
+    def land(self) -> None:
+        """NAV_LAND here (position and yaw NaN: the vehicle's own, as MAVSDK sends it)."""
+        nan = math.nan
+        self.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, nan, nan, nan, nan)
+
+    def set_message_interval(self, message_id: int, rate_hz: float) -> None:
+        """SET_MESSAGE_INTERVAL: rate_hz > 0 sets it, 0 restores the default, < 0 stops the stream."""
+        interval = 0.0 if rate_hz == 0 else (-1.0 if rate_hz < 0 else 1e6 / rate_hz)
+        self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, message_id, interval)
+
+    def request_message(self, message_id: int) -> None:
+        self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, message_id)
+
+    def upload_mission(self, items: Iterable[MissionItem],
+                       progress: Callable[[int, int], None] | None = None) -> MissionUpload:
+        """Upload items (renumbered, exactly one current); returns the finished transfer."""
+        t = MissionUpload(list(items), self._target(), progress=progress)
+        self.run(t)
+        return t
+
+    def download_mission(self) -> list[MissionItem]:
+        t = MissionDownload(self._target())
+        self.run(t)
+        return t.items
+
+    def clear_mission(self) -> None:
+        self.run(MissionClear(self._target(), AUTOPILOT_COMPONENT_ID, TRANSFER_TIMEOUT_S, TRANSFER_RETRIES))
+
+    # -- flying -----------------------------------------------------------------------------
+
+    def follow_mission(self, total: int, timeout: float, on_event: Callable[[ProgressEvent], None]) -> None:
+        """Wait until the started mission of `total` items is complete: MISSION_ITEM_REACHED for the
+        last item, or MISSION_CURRENT COMPLETE after it was seen active. Raises VehicleError if
+        the vehicle disarms first, VehicleTimeout after timeout seconds."""
+        s = self.state
+        s.reached.clear()
+        seen_active = False
+        last = (s.mission_seq, s.mode, s.armed)
+        disarmed_at: float | None = None
+
+        def check(msg: Message | None) -> bool:
+            nonlocal seen_active, last, disarmed_at
+            if disarmed_at is not None and time.monotonic() - disarmed_at > DISARM_GRACE_S:
+                raise VehicleError(f"the vehicle disarmed before the mission completed (mode {s.mode}, "
+                                   f"item {'?' if s.mission_seq is None else s.mission_seq + 1}/{total})")
+            if msg is None:
+                return False
+            kind = msg.get_type()
+            if kind == "MISSION_ITEM_REACHED":
+                on_event(ProgressEvent("reached", f"reached item {msg.seq + 1}/{total}", msg.seq))
+                if msg.seq == total - 1:
+                    return True
+            elif kind == "MISSION_CURRENT":
+                if msg.mission_state == mavlink.MISSION_STATE_ACTIVE:
+                    seen_active = True
+                elif msg.mission_state == mavlink.MISSION_STATE_COMPLETE and seen_active:
+                    return True
+            elif kind == "STATUSTEXT":
+                on_event(ProgressEvent("statustext", msg.text))
+            now = (s.mission_seq, s.mode, s.armed)
+            if now != last:
+                if now[0] != last[0] and now[0] is not None:
+                    on_event(ProgressEvent("current", f"item {now[0] + 1}/{total}", now[0]))
+                if now[1] != last[1]:
+                    on_event(ProgressEvent("mode", f"mode {now[1]}"))
+                if now[2] != last[2]:
+                    on_event(ProgressEvent("armed", "armed" if now[2] else "disarmed"))
+                last = now
+            if kind == "HEARTBEAT":
+                if s.armed:
+                    disarmed_at = None
+                elif disarmed_at is None:
+                    disarmed_at = time.monotonic()  # the last MISSION_ITEM_REACHED may still be on its way
+            return False
+
+        self.wait_for(check, timeout, f"mission of {total} items to complete")
+
+    def wait_landed(self, timeout: float) -> None:
+        """Wait for EXTENDED_SYS_STATE landed_state ON_GROUND."""
+        self.wait_for(lambda _m: self.state.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND, timeout,
+                      "landed (EXTENDED_SYS_STATE ON_GROUND)")
+
+    def wait_armed(self, armed: bool, timeout: float) -> None:
+        """Wait for a HEARTBEAT whose armed bit is `armed`."""
+        self.wait_for(lambda m: m is not None and m.get_type() == "HEARTBEAT" and self.state.armed == armed,
+                      timeout, f"{'armed' if armed else 'disarmed'} (HEARTBEAT)")

@@ -1,0 +1,92 @@
+"""End to end: octo-sitl and octo-autopilot as separate processes over the real link.
+
+Lockstep flights of both paper cases must be the in-process flights (same airframe,
+profile, seed) up to the link's float32 rounding, and repeatable to the byte.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("sitl.plant")
+pytest.importorskip("autopilot.absmc")
+
+from gcs_tools.inprocess import RunConfig, run_in_process  # noqa: E402
+from gcs_tools.runs.metrics import compute_metrics  # noqa: E402
+from gcs_tools.runs.timeseries import read_csv  # noqa: E402
+from test_sitl_process import running, stop  # noqa: E402
+
+CPU = str(min(os.sched_getaffinity(0)))  # lockstep alternates: one CPU for both is fastest
+FLIGHT_TIMEOUT_S = 240.0
+
+
+def fly_over_link(out: Path, case: str, duration: float, *, sitl_args: tuple[str, ...] = (),
+                  autopilot_args: tuple[str, ...] = ()) -> tuple[Path, Path, str]:
+    """Fly a demo through both processes; returns (timeseries.csv, plant.csv, autopilot stderr)."""
+    out.mkdir(parents=True, exist_ok=True)
+    sitl = [sys.executable, "-m", "sitl.server", "--listen", "127.0.0.1:0", "--status-interval", "60",
+            "--log", str(out / "plant.csv"), "--cpu", CPU, *sitl_args]
+    with running(sitl, out / "sitl.err") as (proc, where):
+        ap = subprocess.run(
+            [sys.executable, "-m", "autopilot.main", "--sim", f"tcp:{where.split(':', 1)[1]}", "--demo", case,
+             "--duration", str(duration), "--log", str(out / "timeseries.csv"), "--cpu", CPU, *autopilot_args],
+            capture_output=True, text=True, timeout=FLIGHT_TIMEOUT_S)
+        assert ap.returncode == 0, ap.stderr
+        assert stop(proc) == 0
+    return out / "timeseries.csv", out / "plant.csv", ap.stderr
+
+
+def rms_position_difference(a: dict, b: dict) -> float:
+    return float(np.sqrt(np.mean((a["x"] - b["x"]) ** 2 + (a["y"] - b["y"]) ** 2 + (a["z"] - b["z"]) ** 2)))
+
+
+@pytest.mark.parametrize("case, duration", [("step", 20.0), ("circle", 40.0)])
+def test_lockstep_flight_over_the_link_is_the_in_process_flight(tmp_path, case, duration):
+    ts, plant_csv, err = fly_over_link(tmp_path / case, case, duration)
+    link = read_csv(ts)
+    ref = run_in_process(RunConfig(case=case, duration=duration)).columns
+    assert len(link["t"]) == len(ref["t"]) == int(round(duration * 500)) + 1
+    np.testing.assert_allclose(link["t"], ref["t"], atol=1e-9)
+    assert rms_position_difference(link, ref) <= 1e-4  # the target: <= 0.1 mm RMS
+    np.testing.assert_allclose(link["yaw"], ref["yaw"], atol=1e-5)
+    # The plant's own truth, every exchange, agrees too.
+    truth = np.genfromtxt(plant_csv, delimiter=",", names=True)
+    n = len(ref["t"])
+    assert len(truth) >= n
+    assert float(np.max(np.abs(truth["z"][:n] - ref["z"]))) <= 1e-4
+    # So the flight-core figures are the in-process ones.
+    m_link = compute_metrics(link, case=case, profile="ideal", wall_seconds=1.0, thrust_min_N=0.0,
+                             thrust_max_N=9.8)
+    m_ref = compute_metrics(ref, case=case, profile="ideal", wall_seconds=1.0, thrust_min_N=0.0,
+                            thrust_max_N=9.8)
+    assert m_link["rms_position_error_m"] == pytest.approx(m_ref["rms_position_error_m"], rel=1e-3, abs=1e-7)
+    assert "0 missing" in err and "failsafe ticks 0" in err and "rejected 0" in err
+
+
+def test_two_lockstep_runs_with_the_same_seed_write_identical_files(tmp_path):
+    runs = [fly_over_link(tmp_path / f"run{i}", "step", 3.0, sitl_args=("--profile", "realistic", "--seed", "3"))
+            for i in range(2)]
+    assert runs[0][0].read_bytes() == runs[1][0].read_bytes()
+    assert runs[0][1].read_bytes() == runs[1][1].read_bytes()
+    other = fly_over_link(tmp_path / "seed4", "step", 3.0, sitl_args=("--profile", "realistic", "--seed", "4"))
+    assert other[0].read_bytes() != runs[0][0].read_bytes()
+
+
+def test_realistic_profile_over_the_link_flies_the_in_process_controller_inputs(tmp_path):
+    """Realistic profile: the autopilot flies on the plant's noisy estimate (ODOMETRY), so its own
+    time series shows that estimate; the plant's truth (plant.csv) is the in-process flight."""
+    ts, plant_csv, _ = fly_over_link(tmp_path, "step", 4.0, sitl_args=("--profile", "realistic", "--seed", "5"))
+    ref = run_in_process(RunConfig(case="step", duration=4.0, profile="realistic", seed=5)).columns
+    truth = np.genfromtxt(plant_csv, delimiter=",", names=True)
+    n = len(ref["t"])
+    diff = np.sqrt(np.mean((truth["x"][:n] - ref["x"]) ** 2 + (truth["y"][:n] - ref["y"]) ** 2
+                           + (truth["z"][:n] - ref["z"]) ** 2))
+    assert diff <= 1e-4
+    link = read_csv(ts)
+    noise = rms_position_difference(link, ref)
+    assert 1e-4 < noise < 0.01  # the estimate differs from truth by the profile's noise (~2 mm)

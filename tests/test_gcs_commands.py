@@ -1,0 +1,276 @@
+"""Command protocol and Commander: an ACK every time, idempotent handling, pre-arm checks, modes,
+the PX4 mode encoding, requests and intervals, offboard and the link failsafes."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.gcs.commands import CommandHandler
+from autopilot.gcs.mission import Peer
+from autopilot.gcs.modes import FlightMode, base_mode, mode_from_custom, mode_from_do_set_mode
+from autopilot.gcs.telemetry import CAPABILITIES, StreamScheduler, Telemetry, control_intervals
+from gcs_inprocess import InProcessVehicle, circle_mission
+
+M = mavlink
+NAN = math.nan
+GCS = Peer("ep0", 255, 190)
+
+
+class Bench:
+    """An in-process vehicle with a CommandHandler whose answers are collected."""
+
+    def __init__(self) -> None:
+        self.v = InProcessVehicle()
+        self.c = self.v.commander
+        self.out: list[M.MAVLink_message] = []
+        self.telemetry = Telemetry(self.c, self.v.ltp, 1)
+        self.schedulers = {"ep0": StreamScheduler(control_intervals(10.0))}
+        self.handler = CommandHandler(self.c, self.telemetry, self.schedulers, lambda p, m: self.out.append(m),
+                                      1, 1, clock=self.v.clock)
+        self.v.run(0.2)
+
+    def long(self, command: int, *params: float, target=(1, 1)) -> list[M.MAVLink_message]:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.out.clear()
+        self.handler.handle(M.MAVLink_command_long_message(*target, command, 0, *p), GCS)
+        return list(self.out)
+
+    def result(self, command: int, *params: float) -> int:
+        out = self.long(command, *params)
+        acks = [m for m in out if m.get_type() == "COMMAND_ACK"]
+        assert len(acks) == 1 and acks[0].command == command
+        assert (acks[0].target_system, acks[0].target_component) == (GCS.sysid, GCS.compid)
+        return acks[0].result
+
+    def later(self, seconds: float = 3.0) -> None:
+        """Let the dedup window pass (wall clock), then one more tick so that the state is fresh."""
+        self.v.clock.advance(seconds)
+        self.v.run(0.01)
+
+
+def test_px4_mode_encoding() -> None:
+    assert FlightMode.AUTO_MISSION.custom_mode == 4 << 16 | 4 << 24 == 67371008  # MAVProxy shows Mode(67371008)
+    assert FlightMode.AUTO_LOITER.custom_mode == 4 << 16 | 3 << 24
+    assert FlightMode.AUTO_LAND.custom_mode == 4 << 16 | 6 << 24
+    assert FlightMode.AUTO_TAKEOFF.custom_mode == 4 << 16 | 2 << 24
+    assert FlightMode.AUTO_RTL.custom_mode == 4 << 16 | 5 << 24
+    assert FlightMode.OFFBOARD.custom_mode == 6 << 16
+    assert FlightMode.POSCTL.custom_mode == 3 << 16
+    for mode in FlightMode:
+        assert mode_from_custom(mode.custom_mode) == mode
+        assert mode_from_do_set_mode(float(mode.custom_mode), 0.0) == mode  # p2 >= 65536: full custom_mode
+        assert mode_from_do_set_mode(*map(float, mode.value)) == mode
+    assert mode_from_do_set_mode(4.0, 0.0) == FlightMode.AUTO_LOITER
+    assert mode_from_do_set_mode(1.0, 0.0) is None  # MANUAL: no sticks here
+    assert mode_from_custom(3) is None  # ArduCopter's AUTO number is not a PX4 mode
+    b = base_mode(True, FlightMode.AUTO_MISSION)
+    assert b & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and b & M.MAV_MODE_FLAG_SAFETY_ARMED
+    assert b & M.MAV_MODE_FLAG_AUTO_ENABLED
+    assert not base_mode(False, FlightMode.OFFBOARD) & (M.MAV_MODE_FLAG_SAFETY_ARMED | M.MAV_MODE_FLAG_AUTO_ENABLED)
+
+
+def test_every_command_is_acked_and_unknown_is_unsupported() -> None:
+    b = Bench()
+    assert b.result(M.MAV_CMD_DO_SET_SERVO, 1, 1500) == M.MAV_RESULT_UNSUPPORTED
+    assert b.result(M.MAV_CMD_PREFLIGHT_CALIBRATION) == M.MAV_RESULT_UNSUPPORTED
+    assert b.result(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION) == M.MAV_RESULT_DENIED
+    assert b.long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, target=(2, 1)) == []  # another system's
+    assert b.long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, target=(1, 154)) == []  # another component's
+    out = b.long(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, target=(0, 0))  # broadcast
+    assert out[0].get_type() == "COMMAND_ACK"
+    b.out.clear()
+    b.handler.handle(M.MAVLink_command_int_message(1, 1, 0, 12345, 0, 0, 0, 0, 0, 0, 0, 0, 0), GCS)
+    assert b.out[0].result == M.MAV_RESULT_UNSUPPORTED and b.out[0].command == 12345
+
+
+def test_arm_is_idempotent_and_resends_are_not_reexecuted() -> None:
+    b = Bench()
+    b.v.upload(circle_mission())
+    assert b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    assert b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    assert b.c.armed
+    assert b.result(M.MAV_CMD_MISSION_START, 0, 0) == M.MAV_RESULT_ACCEPTED
+    b.v.run(3.0)
+    t_item = b.c.executor.program.phase.t0
+    assert b.result(M.MAV_CMD_MISSION_START, 0, 0) == M.MAV_RESULT_ACCEPTED  # a resend
+    b.later()
+    assert b.result(M.MAV_CMD_MISSION_START, 0, 0) == M.MAV_RESULT_ACCEPTED  # not a resend, same item flown
+    b.v.run(0.1)
+    assert b.c.executor.program.phase.t0 == t_item  # the circle did not restart
+    acks = [r for c, r in b.handler.acks]
+    assert len(acks) == 5
+
+
+def test_prearm_checks_and_force() -> None:
+    b = Bench()
+    b.c.set_mode(FlightMode.AUTO_LOITER)
+    b.v.clock.advance(1.0)  # the state is no longer fresh (no tick for 1 s of wall time)
+    assert b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_DENIED
+    assert any("no fresh state" in m.text for m in b.c.outbox if m.get_type() == "STATUSTEXT")
+    b.v.run(0.1)
+    assert b.c.prearm_failures() == []
+    b.c.mode = FlightMode.AUTO_MISSION  # mission mode with no mission
+    b.later()
+    assert b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_DENIED
+    b.later()
+    assert b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196) == M.MAV_RESULT_ACCEPTED  # forced
+    assert b.c.armed
+
+
+def test_takeoff_with_mavsdk_nan_params_then_land_and_disarm() -> None:
+    b = Bench()
+    assert b.result(M.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN, 3.0) == M.MAV_RESULT_DENIED  # disarmed
+    b.later()
+    assert b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    b.later()
+    assert b.result(M.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN, 3.0) == M.MAV_RESULT_ACCEPTED
+    assert b.c.mode == FlightMode.AUTO_TAKEOFF
+    assert b.v.run_until(lambda: b.c.mode == FlightMode.AUTO_LOITER, 20.0)
+    assert -b.v.plant.measured().position_ned[2] == pytest.approx(3.0, abs=0.02)
+    assert b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == M.MAV_RESULT_DENIED  # in the air
+    assert b.c.landed_state() == M.MAV_LANDED_STATE_IN_AIR
+    assert b.result(M.MAV_CMD_NAV_LAND, NAN, NAN, NAN, NAN, NAN, NAN, NAN) == M.MAV_RESULT_ACCEPTED
+    b.v.run(1.5)
+    assert b.c.landed_state() == M.MAV_LANDED_STATE_LANDING
+    assert b.v.run_until(lambda: not b.c.armed, 20.0)
+    assert b.c.landed_state() == M.MAV_LANDED_STATE_ON_GROUND
+
+
+def test_do_set_mode_set_mode_message_rtl_and_reposition() -> None:
+    b = Bench()
+    b.v.upload(circle_mission())
+    b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    b.c.takeoff(2.0)
+    b.v.run_until(lambda: b.c.mode == FlightMode.AUTO_LOITER, 20.0)
+    # MAVSDK's start_mission: DO_SET_MODE p1 = 1 | 128, p2 = 4, p3 = 4
+    assert b.result(M.MAV_CMD_DO_SET_MODE, 129, 4, 4) == M.MAV_RESULT_ACCEPTED
+    assert b.c.mode == FlightMode.AUTO_MISSION and b.c.flying_mission()
+    # MAVSDK's pause (Hold), as a full custom_mode in p2
+    assert b.result(M.MAV_CMD_DO_SET_MODE, 1, FlightMode.AUTO_LOITER.custom_mode, 0) == M.MAV_RESULT_ACCEPTED
+    assert b.c.mode == FlightMode.AUTO_LOITER
+    b.later()
+    assert b.result(M.MAV_CMD_DO_SET_MODE, 1, 1, 0) == M.MAV_RESULT_DENIED  # MANUAL
+    b.out.clear()
+    b.handler.handle(M.MAVLink_set_mode_message(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                                FlightMode.POSCTL.custom_mode), GCS)  # QGroundControl
+    assert b.out[0].get_type() == "COMMAND_ACK" and b.out[0].result == M.MAV_RESULT_ACCEPTED
+    assert b.c.mode == FlightMode.POSCTL
+    lat, lon, alt = b.v.ltp.ned_to_geodetic(np.array([2.0, 1.0, -3.0]))
+    assert b.result(M.MAV_CMD_DO_REPOSITION, -1, 1, 0, NAN, lat, lon, alt) == M.MAV_RESULT_ACCEPTED
+    b.v.run(8.0)
+    np.testing.assert_allclose(b.v.plant.measured().position_ned, [2.0, 1.0, -3.0], atol=0.02)
+    assert b.result(M.MAV_CMD_NAV_RETURN_TO_LAUNCH) == M.MAV_RESULT_ACCEPTED
+    assert b.c.mode == FlightMode.AUTO_RTL
+    assert b.v.run_until(lambda: not b.c.armed, 40.0)
+    np.testing.assert_allclose(b.v.plant.measured().position_ned, [0.0, 0.0, 0.0], atol=0.02)
+
+
+def test_request_message_get_home_and_intervals() -> None:
+    b = Bench()
+    out = b.long(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    assert [m.get_type() for m in out] == ["COMMAND_ACK", "AUTOPILOT_VERSION"]
+    assert out[1].capabilities & M.MAV_PROTOCOL_CAPABILITY_MISSION_INT and out[1].capabilities == CAPABILITIES
+    out = b.long(M.MAV_CMD_GET_HOME_POSITION)
+    assert out[1].get_type() == "HOME_POSITION" and out[1].latitude == int(round(b.v.ltp.home.lat_deg * 1e7))
+    out = b.long(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE)
+    assert out[1].landed_state == M.MAV_LANDED_STATE_ON_GROUND
+    sched = b.schedulers["ep0"]
+    assert b.result(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 20000) == M.MAV_RESULT_ACCEPTED
+    assert sched.intervals[M.MAVLINK_MSG_ID_ATTITUDE] == pytest.approx(0.02)
+    b.later()
+    assert b.result(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, -1) == M.MAV_RESULT_ACCEPTED
+    assert sched.intervals[M.MAVLINK_MSG_ID_ATTITUDE] is None
+    out = b.long(M.MAV_CMD_GET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE)
+    assert out[1].interval_us == -1
+    b.later()
+    assert b.result(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 0) == M.MAV_RESULT_ACCEPTED
+    assert sched.intervals[M.MAVLINK_MSG_ID_ATTITUDE] == pytest.approx(0.1)
+    assert b.result(M.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000) == M.MAV_RESULT_DENIED
+
+
+def test_scheduler_fires_control_streams_on_the_same_tick() -> None:
+    s = StreamScheduler(control_intervals(50.0))
+    fired = {}
+    for k in range(1000):
+        for mid in s.due(k * 0.002):
+            fired.setdefault(mid, []).append(k)
+    att = fired[M.MAVLINK_MSG_ID_ATTITUDE]
+    assert len(att) == 100 and att == fired[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED] \
+        == fired[M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED] == fired[M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS]
+    assert len(fired[M.MAVLINK_MSG_ID_SYS_STATUS]) == 2
+
+
+def test_sys_status_bits_are_truthful() -> None:
+    b = Bench()
+    st = b.telemetry.sys_status()
+    sensors = M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG \
+        | M.MAV_SYS_STATUS_SENSOR_GPS
+    assert st.onboard_control_sensors_present & sensors == sensors
+    assert st.onboard_control_sensors_health & sensors == sensors
+    assert st.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK
+    b.v.clock.advance(1.0)  # no fresh state: unhealthy, not armable
+    st = b.telemetry.sys_status()
+    assert st.onboard_control_sensors_health & sensors == 0
+    assert not st.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK
+
+
+def test_gcs_heartbeat_loss_holds_then_lands() -> None:
+    b = Bench()
+    c = b.c
+    c.gcs_heartbeat(b.v.clock())
+    c.arm()
+    c.takeoff(2.0)
+    b.v.speedup = 1.0  # wall time as fast as simulated time
+    for _ in range(2000):  # 4 s: heartbeats keep coming
+        b.v.tick()
+        c.gcs_heartbeat(b.v.clock())
+    assert c.mode == FlightMode.AUTO_LOITER and c.failsafe is None
+    b.v.run(c.settings.gcs_timeout_s + 0.1)
+    assert c.failsafe == "gcs_hold" and c.mode == FlightMode.AUTO_LOITER
+    b.v.run(c.settings.gcs_hold_s + 0.1)
+    assert c.failsafe == "gcs_land" and c.mode == FlightMode.AUTO_LAND
+    assert b.v.run_until(lambda: not c.armed, 20.0)
+    texts = b.v.texts()
+    assert "Failsafe: GCS link lost, holding" in texts and "Failsafe: GCS still lost, landing" in texts
+
+
+def test_no_failsafe_without_a_gcs_or_on_the_ground() -> None:
+    b = Bench()
+    b.c.arm()
+    b.c.takeoff(1.0)
+    b.v.speedup = 1.0
+    b.v.run(b.c.settings.gcs_timeout_s + 2.0)  # no GCS heartbeat ever: nothing to lose
+    assert b.c.failsafe is None and b.c.mode == FlightMode.AUTO_LOITER
+
+
+def test_offboard_setpoints_and_their_timeout() -> None:
+    b = Bench()
+    c = b.c
+    c.arm()
+    assert b.result(M.MAV_CMD_DO_SET_MODE, 1, 6, 0) == M.MAV_RESULT_ACCEPTED
+    b.v.run(1.0)
+    assert c.detector.landed  # offboard without a setpoint: stays on the ground
+    b.v.speedup = 1.0
+    mask_pos_yaw = 8 | 16 | 32 | 64 | 128 | 256 | 2048
+    for _ in range(int(8.0 / b.v.dt)):
+        c.offboard_setpoint(M.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, M.MAV_FRAME_LOCAL_NED, mask_pos_yaw, 1.0, -1.0, -2.0, 0, 0, 0, 0, 0, 0, 0.5, 0), b.v.clock())
+        b.v.tick()
+    np.testing.assert_allclose(b.v.plant.measured().position_ned, [1.0, -1.0, -2.0], atol=0.02)
+    assert b.v.plant.measured().euler[2] == pytest.approx(0.5, abs=0.01)
+    # velocity setpoints integrate the position
+    vel_only = 1 | 2 | 4 | 64 | 128 | 256 | 1024 | 2048
+    for _ in range(int(2.0 / b.v.dt)):
+        c.offboard_setpoint(M.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, M.MAV_FRAME_LOCAL_NED, vel_only, 0, 0, 0, 0.5, 0, 0, 0, 0, 0, 0, 0), b.v.clock())
+        b.v.tick()
+    assert c.last.reference[0] == pytest.approx(2.0, abs=0.01) and c.last.reference[3] == 0.5
+    c.offboard_setpoint(M.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, M.MAV_FRAME_BODY_NED, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0), b.v.clock())
+    assert any("frame" in m.text for m in c.outbox if m.get_type() == "STATUSTEXT")
+    b.v.run(c.settings.offboard_timeout_s + 0.1)  # the stream stops
+    assert c.mode == FlightMode.AUTO_LOITER
+    assert "Failsafe: offboard setpoints lost, holding" in b.v.texts()

@@ -1,0 +1,539 @@
+"""The ground client against a small fake autopilot over UDP loopback: mission protocol (lossy too),
+commands, the protocol state machines on their own, and `octo-gcs upload|download|clear|fly`."""
+from __future__ import annotations
+
+import math
+import random
+import select
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from gcs_tools import gcs_cli
+from gcs_tools import missions as ms
+from gcs_tools import vehicle as vh
+from gcs_tools.telemetry_schema import px4_mode
+
+pytestmark = pytest.mark.timeout(60)
+REREQUEST_S = 0.2
+AUTO_LOITER, AUTO_MISSION = px4_mode(4, 3), px4_mode(4, 4)
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class FakeConfig:
+    """What the fake autopilot does differently from a well-behaved one."""
+
+    loss: float = 0.0  # probability of dropping each packet, each way
+    seed: int = 1
+    reject_item: dict[int, int] = field(default_factory=dict)  # seq -> MAV_MISSION_RESULT
+    count_result: int | None = None  # answer MISSION_COUNT with this MISSION_ACK
+    clear_result: int = mavlink.MAV_MISSION_ACCEPTED
+    request_beyond: bool = False  # ask for an item past the end
+    silent: bool = False  # never answer mission messages
+    arm_result: int = mavlink.MAV_RESULT_ACCEPTED
+    arm_reason: str = ""
+    item_time_s: float = 0.15  # how long each mission item "flies"
+    disarm_at_item: int | None = None  # disarm when this item starts (a failsafe)
+
+
+class FakeAutopilot:
+    """A PX4-like autopilot in a thread: HEARTBEAT, mission server (re-requests on timeout, ignores
+    repeated items, re-acks a repeated last item), commands, and a mission 'flown' in item_time_s steps."""
+
+    def __init__(self, client_port: int, cfg: FakeConfig | None = None, sysid: int = 1) -> None:
+        self.cfg = cfg or FakeConfig()
+        self.rng = random.Random(self.cfg.seed)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.peer = ("127.0.0.1", client_port)
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
+        self.mav.robust_parsing = True
+        self.mission: list[ms.MissionItem] = []
+        self.incoming: list[ms.MissionItem] | None = None
+        self.count = 0
+        self.rerequest_at = math.inf
+        self.acked_last = False
+        self.armed = False
+        self.custom_mode = AUTO_LOITER
+        self.landed = mavlink.MAV_LANDED_STATE_ON_GROUND
+        self.seq = 0
+        self.mission_state = mavlink.MISSION_STATE_NO_MISSION
+        self.flying_since: float | None = None
+        self.requests_sent = 0
+        self.received: list[str] = []
+        self.error: BaseException | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> FakeAutopilot:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+        self.sock.close()
+        if self.error is not None:
+            raise self.error
+
+    def send(self, msg: object) -> None:
+        if self.rng.random() < self.cfg.loss:
+            return
+        self.sock.sendto(msg.pack(self.mav), self.peer)
+
+    def _run(self) -> None:
+        try:
+            self._loop()
+        except BaseException as exc:  # surfaced by __exit__, so a broken fake fails its test
+            self.error = exc
+
+    def _loop(self) -> None:
+        next_hb = 0.0
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self.sock], [], [], 0.01)
+            if ready:
+                data, addr = self.sock.recvfrom(65535)
+                self.peer = addr  # answer whoever last talked
+                if self.rng.random() >= self.cfg.loss:
+                    for msg in self.mav.parse_buffer(data) or []:
+                        self._handle(msg)
+            now = time.monotonic()
+            if now >= next_hb:
+                next_hb = now + 0.05
+                self._heartbeat()
+            if self.incoming is not None and now >= self.rerequest_at and not self.cfg.silent:
+                self._request(len(self.incoming))
+            self._fly(now)
+
+    def _heartbeat(self) -> None:
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        self.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_OCTOROTOR, mavlink.MAV_AUTOPILOT_GENERIC, base,
+                                                    self.custom_mode, mavlink.MAV_STATE_ACTIVE, 3))
+        self.send(mavlink.MAVLink_extended_sys_state_message(0, self.landed))
+        self.send(mavlink.MAVLink_mission_current_message(self.seq, len(self.mission), self.mission_state, 0))
+
+    def _request(self, seq: int) -> None:
+        self.requests_sent += 1
+        self.rerequest_at = time.monotonic() + REREQUEST_S
+        target = (self.peer_sys, self.peer_comp)
+        self.send(mavlink.MAVLink_mission_request_int_message(*target, seq, 0))
+
+    def _ack(self, result: int) -> None:
+        self.send(mavlink.MAVLink_mission_ack_message(self.peer_sys, self.peer_comp, result, 0))
+
+    def _command_ack(self, command: int, result: int) -> None:
+        self.send(mavlink.MAVLink_command_ack_message(command, result, 0, 0, self.peer_sys, self.peer_comp))
+
+    def _handle(self, msg: object) -> None:
+        kind = msg.get_type()
+        self.received.append(kind)
+        self.peer_sys, self.peer_comp = msg.get_srcSystem(), msg.get_srcComponent()
+        cfg = self.cfg
+        if kind.startswith("MISSION") and cfg.silent:
+            return
+        if kind == "MISSION_COUNT":
+            if cfg.count_result is not None:
+                self._ack(cfg.count_result)
+            elif msg.count == 0:
+                self.mission = []
+                self._ack(mavlink.MAV_MISSION_ACCEPTED)
+            elif self.incoming is None or msg.count != self.count or self.acked_last:
+                self.incoming, self.count, self.acked_last = [], msg.count, False
+                self._request(self.count if cfg.request_beyond else 0)
+        elif kind == "MISSION_ITEM_INT":
+            if self.incoming is None:
+                if self.acked_last and msg.seq == len(self.mission) - 1:
+                    self._ack(mavlink.MAV_MISSION_ACCEPTED)  # our final ACK was lost: send it again
+                return
+            if msg.seq != len(self.incoming):
+                return  # a repeat of an item we have: ignore it, as PX4 does
+            if msg.seq in cfg.reject_item:
+                self.incoming = None  # abandon, keep the previous mission
+                self.rerequest_at = math.inf
+                self._ack(cfg.reject_item[msg.seq])
+                return
+            self.incoming.append(ms.MissionItem.from_message(msg))
+            if len(self.incoming) == self.count:
+                self.mission, self.incoming, self.acked_last = self.incoming, None, True
+                self.rerequest_at = math.inf
+                self.mission_state = mavlink.MISSION_STATE_NOT_STARTED
+                self._ack(mavlink.MAV_MISSION_ACCEPTED)
+            else:
+                self._request(len(self.incoming))
+        elif kind == "MISSION_REQUEST_LIST":
+            self.send(mavlink.MAVLink_mission_count_message(self.peer_sys, self.peer_comp, len(self.mission), 0))
+        elif kind == "MISSION_REQUEST_INT":
+            if msg.seq < len(self.mission):
+                self.send(self.mission[msg.seq].to_message(self.peer_sys, self.peer_comp))
+            else:
+                self._ack(mavlink.MAV_MISSION_INVALID_SEQUENCE)
+        elif kind == "MISSION_CLEAR_ALL":
+            if cfg.clear_result == mavlink.MAV_MISSION_ACCEPTED:
+                self.mission = []
+            self._ack(cfg.clear_result)
+        elif kind == "COMMAND_LONG":
+            self._command(msg)
+
+    def _command(self, msg: object) -> None:
+        c = msg.command
+        if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            if msg.param1 == 1 and self.cfg.arm_result != mavlink.MAV_RESULT_ACCEPTED:
+                if self.cfg.arm_reason:
+                    self.send(mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_CRITICAL,
+                                                                 self.cfg.arm_reason.encode(), 0, 0))
+                self._command_ack(c, self.cfg.arm_result)
+                return
+            self.armed = msg.param1 == 1
+            self._command_ack(c, mavlink.MAV_RESULT_ACCEPTED)
+        elif c in (mavlink.MAV_CMD_MISSION_START, mavlink.MAV_CMD_DO_SET_MODE):
+            ok = self.armed and bool(self.mission)
+            if ok and self.flying_since is None:
+                self.custom_mode, self.seq = AUTO_MISSION, 0
+                self.mission_state = mavlink.MISSION_STATE_ACTIVE
+                self.landed = mavlink.MAV_LANDED_STATE_IN_AIR
+                self.flying_since = time.monotonic()
+            self._command_ack(c, mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_DENIED)
+        elif c == mavlink.MAV_CMD_NAV_LAND:
+            self._command_ack(c, mavlink.MAV_RESULT_ACCEPTED)
+        elif c == mavlink.MAV_CMD_REQUEST_MESSAGE and msg.param1 == 242:
+            self._command_ack(c, mavlink.MAV_RESULT_ACCEPTED)
+            self.send(mavlink.MAVLink_home_position_message(473977420, 85455940, 488000, 0, 0, 0,
+                                                            [1, 0, 0, 0], 0, 0, 0, 0))
+        else:
+            self._command_ack(c, mavlink.MAV_RESULT_UNSUPPORTED)
+
+    def _fly(self, now: float) -> None:
+        if self.flying_since is None:
+            return
+        seq = int((now - self.flying_since) / self.cfg.item_time_s)
+        if self.cfg.disarm_at_item is not None and seq >= self.cfg.disarm_at_item:
+            self.armed, self.flying_since = False, None
+            return
+        while self.seq < min(seq, len(self.mission)):
+            self.send(mavlink.MAVLink_mission_item_reached_message(self.seq))
+            self.seq += 1
+            if self.seq < len(self.mission):
+                self.send(mavlink.MAVLink_mission_current_message(self.seq, len(self.mission),
+                                                                  self.mission_state, 0))
+        if self.seq >= len(self.mission):
+            self.seq = len(self.mission) - 1
+            self.mission_state = mavlink.MISSION_STATE_COMPLETE
+            self.landed = mavlink.MAV_LANDED_STATE_ON_GROUND
+            self.custom_mode = AUTO_LOITER
+            self.flying_since = None
+
+
+@pytest.fixture
+def link() -> Iterator[tuple[vh.Vehicle, callable]]:
+    """A Vehicle on a free port and a factory for the fake autopilot that talks to it."""
+    vehicle = vh.Vehicle("udpin:127.0.0.1:0")
+    fakes: list[FakeAutopilot] = []
+
+    def start(cfg: FakeConfig | None = None, sysid: int = 1) -> FakeAutopilot:
+        fake = FakeAutopilot(vehicle.local_address[1], cfg, sysid).__enter__()
+        fakes.append(fake)
+        vehicle.wait_heartbeat(5.0)
+        return fake
+
+    yield vehicle, start
+    vehicle.close()
+    for fake in fakes:
+        fake.__exit__()
+
+
+def waypoints(n: int) -> list[ms.MissionItem]:
+    return [ms.MissionItem.from_values(16, 3, (0.0, 1.0, 0.0, math.nan), 47.39 + 1e-5 * i, 8.54, 10.0 + i)
+            for i in range(n)]
+
+
+def test_upload_download_clear_round_trip(link) -> None:
+    vehicle, start = link
+    fake = start()
+    items = ms.circle_mission() + waypoints(3)
+    vehicle.upload_mission(items)
+    assert fake.mission == ms.numbered(items)
+    assert [it.current for it in fake.mission] == [1, 0, 0, 0, 0]
+    assert vehicle.download_mission() == ms.numbered(items)
+    vehicle.clear_mission()
+    assert fake.mission == [] and vehicle.download_mission() == []
+
+
+def test_100_items_over_a_link_dropping_10_percent(link) -> None:
+    vehicle, start = link
+    fake = start(FakeConfig(loss=0.10, seed=7))
+    items = waypoints(100)
+    t0 = time.monotonic()
+    upload = vehicle.upload_mission(items)
+    upload_s = time.monotonic() - t0
+    assert fake.mission == ms.numbered(items)
+    assert upload.requests >= 100
+    t0 = time.monotonic()
+    assert vehicle.download_mission() == ms.numbered(items)
+    print(f"10 % loss: upload {upload_s:.2f} s ({upload.requests} requests), download {time.monotonic() - t0:.2f} s")
+
+
+ERROR_RESULTS = [r for r in mavlink.enums["MAV_MISSION_RESULT"] if 0 < r < mavlink.MAV_MISSION_RESULT_ENUM_END]
+
+
+@pytest.mark.parametrize("result", ERROR_RESULTS)
+def test_every_mission_result_surfaces_and_the_old_mission_stays(link, result: int) -> None:
+    vehicle, start = link
+    fake = start()
+    old = ms.step_mission()
+    vehicle.upload_mission(old)
+    fake.cfg.reject_item = {1: result}
+    with pytest.raises(vh.MissionTransferError) as err:
+        vehicle.upload_mission(waypoints(3))
+    name = mavlink.enums["MAV_MISSION_RESULT"][result].name
+    assert err.value.result == result and err.value.result_name == name
+    assert f"refused at item 1 (NAV_WAYPOINT): {name}" in str(err.value)
+    assert vehicle.download_mission() == ms.numbered(old)
+
+
+def test_no_space_at_count_and_refused_clear(link) -> None:
+    vehicle, start = link
+    fake = start(FakeConfig(count_result=mavlink.MAV_MISSION_NO_SPACE, clear_result=mavlink.MAV_MISSION_DENIED))
+    with pytest.raises(vh.MissionTransferError, match=r"upload refused: MAV_MISSION_NO_SPACE"):
+        vehicle.upload_mission(waypoints(2))
+    with pytest.raises(vh.MissionTransferError, match="clear refused: MAV_MISSION_DENIED"):
+        vehicle.clear_mission()
+    assert fake.mission == []
+
+
+def test_a_request_past_the_end_is_a_protocol_error(link) -> None:
+    vehicle, start = link
+    start(FakeConfig(request_beyond=True))
+    with pytest.raises(vh.MissionProtocolError, match="asked for item 2 of a 2-item mission"):
+        vehicle.upload_mission(waypoints(2))
+
+
+def test_a_silent_vehicle_is_a_timeout_in_bounded_time(link) -> None:
+    vehicle, start = link
+    fake = start(FakeConfig(silent=True))
+    t0 = time.monotonic()
+    with pytest.raises(vh.VehicleTimeout, match="MISSION_REQUEST_INT after MISSION_COUNT 2 did not come after 6 tries"):
+        vehicle.upload_mission(waypoints(2))
+    assert time.monotonic() - t0 < 4.0
+    assert fake.received.count("MISSION_COUNT") == 6  # the first try and 5 resends
+
+
+def test_commands_ack_and_refusals_carry_the_reason(link) -> None:
+    vehicle, start = link
+    fake = start(FakeConfig(arm_result=mavlink.MAV_RESULT_DENIED, arm_reason="Preflight Fail: no GPS"))
+    with pytest.raises(vh.CommandError, match="COMPONENT_ARM_DISARM refused: MAV_RESULT_DENIED; vehicle says: "
+                                              "Preflight Fail: no GPS"):
+        vehicle.arm()
+    fake.cfg.arm_result = mavlink.MAV_RESULT_ACCEPTED
+    vehicle.arm()
+    vehicle.wait_armed(True, 2.0)
+    with pytest.raises(vh.CommandError, match="MAV_RESULT_UNSUPPORTED"):
+        vehicle.command(mavlink.MAV_CMD_DO_SET_ROI_LOCATION)
+    vehicle.land()
+    vehicle.disarm()
+    vehicle.wait_armed(False, 2.0)
+
+
+def test_commands_are_resent_over_a_lossy_link(link) -> None:
+    vehicle, start = link
+    fake = start(FakeConfig(loss=0.3, seed=3))
+    for _ in range(5):
+        vehicle.arm()
+        vehicle.disarm()
+    assert fake.received.count("COMMAND_LONG") >= 10
+
+
+def test_wait_heartbeat_is_bounded_and_ignores_ground_stations() -> None:
+    with vh.Vehicle("udpin:127.0.0.1:0", heartbeat=False) as vehicle:
+        gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=1)
+        gcs.sendto(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(mav), vehicle.local_address)
+        gcs.close()
+        t0 = time.monotonic()
+        with pytest.raises(vh.VehicleTimeout, match="no HEARTBEAT from an autopilot"):
+            vehicle.wait_heartbeat(0.3)
+        assert time.monotonic() - t0 < 1.0
+
+
+def test_a_udp_port_in_use_is_refused_clearly() -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        port = taken.getsockname()[1]
+        with pytest.raises(vh.LinkError, match=f"UDP port {port} is already in use"):
+            vh.Vehicle(f"udpin:127.0.0.1:{port}")
+
+
+def test_with_instance_adds_to_the_port() -> None:
+    assert vh.with_instance("udpin:127.0.0.1:14540", 2) == "udpin:127.0.0.1:14542"
+    assert vh.with_instance("tcp:localhost:5760", 0) == "tcp:localhost:5760"
+    with pytest.raises(ValueError):
+        vh.with_instance("/dev/ttyUSB0", 1)
+
+
+# --- the state machines without sockets ---------------------------------------------------
+
+def _request(seq: int) -> object:
+    return mavlink.MAVLink_mission_request_int_message(245, 190, seq, 0)
+
+
+def _ack(result: int = 0) -> object:
+    return mavlink.MAVLink_mission_ack_message(245, 190, result, 0)
+
+
+def test_upload_state_machine_resends_count_then_last_item_and_ignores_a_stale_ack() -> None:
+    up = vh.MissionUpload(waypoints(2), target_system=1, timeout_s=0.5, retries=2)
+    assert [m.get_type() for m in up.start(0.0)] == ["MISSION_COUNT"]
+    assert up.handle(_ack(), 0.1) == [] and not up.done  # a late ACK of an earlier upload
+    assert up.poll(0.4) == []
+    assert [m.get_type() for m in up.poll(0.5)] == ["MISSION_COUNT"]
+    assert [(m.get_type(), m.seq) for m in up.handle(_request(0), 0.6)] == [("MISSION_ITEM_INT", 0)]
+    assert [(m.get_type(), m.seq) for m in up.handle(_request(1), 0.7)] == [("MISSION_ITEM_INT", 1)]
+    assert [(m.get_type(), m.seq) for m in up.poll(1.2)] == [("MISSION_ITEM_INT", 1)]  # the ACK was lost?
+    assert up.poll(1.7) and not up.poll(1.8)
+    with pytest.raises(vh.VehicleTimeout, match="MISSION_ACK after the last item did not come after 3 tries"):
+        up.poll(2.2)
+
+
+def test_upload_state_machine_refuses_an_early_accept() -> None:
+    up = vh.MissionUpload(waypoints(3), target_system=1)
+    up.start(0.0)
+    up.handle(_request(0), 0.1)
+    with pytest.raises(vh.MissionProtocolError, match="ACCEPTED after 1 of 3 items"):
+        up.handle(_ack(), 0.2)
+
+
+def test_download_state_machine_re_requests_and_acks() -> None:
+    down = vh.MissionDownload(target_system=1, timeout_s=0.5, retries=1)
+    assert [m.get_type() for m in down.start(0.0)] == ["MISSION_REQUEST_LIST"]
+    out = down.handle(mavlink.MAVLink_mission_count_message(245, 190, 2, 0), 0.1)
+    assert [(m.get_type(), m.seq) for m in out] == [("MISSION_REQUEST_INT", 0)]
+    assert [(m.get_type(), m.seq) for m in down.poll(0.6)] == [("MISSION_REQUEST_INT", 0)]
+    item = waypoints(2)[1]
+    assert down.handle(item.replace(seq=1).to_message(245, 190), 0.7) == []  # out of order: ignored
+    down.handle(item.replace(seq=0).to_message(245, 190), 0.8)
+    out = down.handle(item.replace(seq=1).to_message(245, 190), 0.9)
+    assert [(m.get_type(), m.type) for m in out] == [("MISSION_ACK", 0)] and down.done
+    assert down.items == [item.replace(seq=0), item.replace(seq=1)]
+
+
+def test_command_state_machine_waits_while_in_progress() -> None:
+    cmd = vh.CommandTransfer(400, [1], target_system=1, timeout_s=0.5, retries=1)
+    assert cmd.start(0.0)[0].confirmation == 0
+    assert cmd.poll(0.5)[0].confirmation == 1
+    ack = mavlink.MAVLink_command_ack_message(400, mavlink.MAV_RESULT_IN_PROGRESS, 50, 0, 245, 190)
+    assert cmd.handle(ack, 0.6) == [] and cmd.poll(5.0) == []  # no resend while in progress
+    done = mavlink.MAVLink_command_ack_message(400, mavlink.MAV_RESULT_ACCEPTED, 100, 0, 245, 190)
+    cmd.handle(done, 6.0)
+    assert cmd.done and cmd.result == 0
+
+
+# --- octo-gcs against the fake --------------------------------------------------------------
+
+@pytest.fixture
+def fake_for_cli() -> Iterator[tuple[int, callable]]:
+    port = free_udp_port()
+    fakes: list[FakeAutopilot] = []
+
+    def start(cfg: FakeConfig | None = None) -> FakeAutopilot:
+        fake = FakeAutopilot(port, cfg).__enter__()
+        fakes.append(fake)
+        return fake
+
+    yield port, start
+    for fake in fakes:
+        fake.__exit__()
+
+
+def _cli(port: int, *argv: str) -> int:
+    return gcs_cli.main([*argv, "--connect", f"udpin:127.0.0.1:{port}", "--heartbeat-timeout", "5"])
+
+
+def test_octo_gcs_upload_download_clear(fake_for_cli, tmp_path, capsys) -> None:
+    port, start = fake_for_cli
+    fake = start()
+    path = ms.write_wpl(tmp_path / "step.waypoints", ms.step_mission())
+    assert _cli(port, "upload", str(path)) == 0
+    assert fake.mission == ms.step_mission()
+    out = tmp_path / "down.waypoints"
+    assert _cli(port, "download", "--out", str(out)) == 0
+    downloaded = ms.read_wpl(out)
+    assert downloaded.items == ms.step_mission() and downloaded.home == ms.DEFAULT_HOME
+    assert "OCTO_STEP" in capsys.readouterr().out
+    assert _cli(port, "clear") == 0 and fake.mission == []
+    bad = tmp_path / "bad.txt"
+    bad.write_text("QGC WPL 110\n1\t0\n")
+    assert _cli(port, "upload", str(bad)) == 2
+    assert "bad.txt:2: expected 12 fields" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("mission", ["circle", "step"])
+def test_octo_gcs_fly_completes_a_paper_mission(fake_for_cli, mission, capsys) -> None:
+    port, start = fake_for_cli
+    fake = start()
+    assert _cli(port, "fly", mission, "--timeout", "20") == 0
+    out = capsys.readouterr()
+    assert "mission of 2 items completed" in out.out
+    assert "reached item 2/2" in out.err and "landed and disarmed" in out.err
+    expected = ms.circle_mission() if mission == "circle" else ms.step_mission()
+    assert fake.mission == expected and not fake.armed
+    assert fake.received.count("MISSION_COUNT") >= 1 and "HEARTBEAT" in fake.received
+
+
+def test_octo_gcs_fly_fails_when_the_vehicle_disarms_midway(fake_for_cli, capsys) -> None:
+    port, start = fake_for_cli
+    start(FakeConfig(disarm_at_item=1, item_time_s=0.3))
+    assert _cli(port, "fly", "circle", "--timeout", "20") == 1
+    err = capsys.readouterr().err
+    assert "disarmed before the mission completed" in err and "commanded NAV_LAND" in err
+
+
+def test_octo_gcs_fly_times_out_and_lands(fake_for_cli, capsys) -> None:
+    port, start = fake_for_cli
+    start(FakeConfig(item_time_s=30.0))
+    t0 = time.monotonic()
+    assert _cli(port, "fly", "step", "--timeout", "1.5") == 1
+    assert time.monotonic() - t0 < 6.0
+    err = capsys.readouterr().err
+    assert "not within" in err and "commanded NAV_LAND" in err
+
+
+def test_octo_gcs_fly_refuses_arming_with_the_reason(fake_for_cli, capsys) -> None:
+    port, start = fake_for_cli
+    start(FakeConfig(arm_result=mavlink.MAV_RESULT_TEMPORARILY_REJECTED, arm_reason="not ready"))
+    assert _cli(port, "fly", "step") == 1
+    assert "MAV_RESULT_TEMPORARILY_REJECTED; vehicle says: not ready" in capsys.readouterr().err
+
+
+def test_octo_gcs_fly_refuses_mission_options_with_a_file(tmp_path, capsys) -> None:
+    path = ms.write_wpl(tmp_path / "m.txt", ms.step_mission())
+    assert gcs_cli.main(["fly", str(path), "--radius", "1"]) == 2
+    assert "--radius applies to the step and circle missions" in capsys.readouterr().err
+    assert gcs_cli.main(["fly", "step", "--radius", "1"]) == 2
+    assert "--radius does not apply to the step mission" in capsys.readouterr().err
+
+
+def test_octo_gcs_without_vehicle_fails_in_bounded_time(capsys) -> None:
+    port = free_udp_port()
+    t0 = time.monotonic()
+    assert gcs_cli.main(["clear", "--connect", f"udpin:127.0.0.1:{port}", "--heartbeat-timeout", "0.3"]) == 1
+    assert time.monotonic() - t0 < 2.0
+    assert "no HEARTBEAT from an autopilot" in capsys.readouterr().err
+
+
+def test_a_vehicle_that_keeps_asking_for_the_same_item_is_given_up_on() -> None:
+    up = vh.MissionUpload(waypoints(2), target_system=1, timeout_s=0.5, retries=2)
+    up.start(0.0)
+    for k in range(3):
+        assert up.handle(_request(0), 0.1 * (k + 1))
+    with pytest.raises(vh.VehicleTimeout, match="asked for item 0 3 times more"):
+        up.handle(_request(0), 0.4)
