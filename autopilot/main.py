@@ -142,7 +142,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         log(loop.stats.summary().format())
         rtf = loop.real_time_factor()
         if rtf is not None:
-            log(f"flew {loop.elapsed(loop.t_last_control):.3f} s at {rtf:.2f}x real time")
+            log(f"flew {loop.t_flight:.3f} s at {rtf:.2f}x real time")
         c = decoder.counters
         lc = port.counters
         log(f"link: {lc.messages_in} in, {lc.messages_out} out, garbage {lc.garbage_bytes} B, "

@@ -1,24 +1,27 @@
 """The autopilot's fixed-rate loop over the simulator link: control, failsafe, record.
 
-`FlightLoop` is the logic (no sockets, no clocks of its own): given a state sample, or the
-news that there is none, it runs the ABSMC and returns the rotor commands. The runners
-wire it to a MavlinkPort:
+`FlightLoop` is the logic (no sockets, no clocks of its own): given a state, or the news
+that there is none, it runs the ABSMC and returns the rotor commands. The runners wire it
+to a MavlinkPort:
 
-- lockstep (`run_lockstep`): control on each state message with the actual time step
-  (simulated time; a simulator stepping at another rate or unevenly is fine), answer each
+- `LockstepRunner`: control on each state message with the actual time step (simulated
+  time; a simulator stepping at another rate or unevenly is fine) and answer it at once
   with HIL_ACTUATOR_CONTROLS carrying the state's time_usec and the lockstep flag.
-- real time (`run_realtime`): a deadline scheduler over time.monotonic at the control rate
-  controls with the latest state; waiting is a select() on the link until a spin margin
-  before the deadline, then a short spin, so the period error stays well under 0.5 ms.
+- `RealtimeRunner`: a deadline scheduler over time.monotonic at the control rate controls
+  with the latest state; it waits in select() on the link until a spin margin before the
+  deadline, then spins, and skips (counts as overruns) ticks it is too late for rather than
+  bursting. Time steps come from the monotonic clock; the flight's own time (reference,
+  record, --duration) follows the simulator's time_usec, so a lagging simulator holds the
+  reference back instead of falling behind it.
 
 Failsafe (declared behaviour). A state that is rejected (non-finite, implausible, unknown
-frame), or in real time no fresh state for STALE_AFTER_S (100 ms), puts the loop in
-failsafe: for FAILSAFE_HOLD_S (50 ms) after the last good state it repeats the last good
-command (one lost or corrupted message passes unnoticed), then it commands every rotor
-the nominal hover thrust m g / N (level, no torque: the controller's own safe output).
-The controller's memory is untouched; when good state returns it resumes with the time
-step since its last run, clipped to MAX_DT_FACTOR control periods so that the gap does not
-kick its integrators. Failsafe ticks are recorded with status STATUS_BAD_STATE.
+frame), or in real time no fresh state for STALE_AFTER_S (100 ms of wall time), puts the
+loop in failsafe: for FAILSAFE_HOLD_S (50 ms) after the last good state it repeats the
+last good command (one lost or corrupted message passes unnoticed), then it commands every
+rotor the nominal hover thrust m g / N (level, no torque: the controller's own safe
+output). The controller's memory is untouched; when good state returns it resumes with the
+time step since its last run, clipped to MAX_DT_FACTOR control periods so that the gap
+does not kick its integrators. Failsafe ticks are recorded with status STATUS_BAD_STATE.
 """
 from __future__ import annotations
 
@@ -182,10 +185,11 @@ class FlightLoop:
         layout = controller.layout
         self._motor = layout["motor"]
         self.recorder = Recorder(airframe.n_rotors, layout["size"].start) if record else None
-        self.t0: float | None = None
+        self.t0: float | None = None  # simulated time of the flight's first state
+        self.t_flight = 0.0  # flight time of the latest tick (simulated seconds since t0)
         self.wall_first: float | None = None  # perf_counter at the flight's first and latest tick
         self.wall_last: float | None = None
-        self.t_last_control: float | None = None
+        self.t_last_control: float | None = None  # loop clock
         self.t_last_good: float | None = None
         self.last_good_state: VehicleState | None = None
         self.last_motors = np.zeros(airframe.n_rotors)
@@ -195,6 +199,7 @@ class FlightLoop:
         """A new flight (the simulator restarted): fresh controller, reference time from the next state."""
         self.controller.reset()
         self.t0 = self.t_last_control = self.t_last_good = None
+        self.t_flight = 0.0
         self.last_good_state = None
         self.last_motors = np.zeros(self.airframe.n_rotors)
         self.failsafe = False
@@ -204,28 +209,26 @@ class FlightLoop:
         """Flight time over wall time between the first and the latest tick (None before two)."""
         if self.wall_first is None or self.wall_last is None or self.wall_last <= self.wall_first:
             return None
-        return (self.t_last_control - self.t0) / (self.wall_last - self.wall_first)
+        return self.t_flight / (self.wall_last - self.wall_first)
 
-    def elapsed(self, t: float) -> float:
-        """Flight time of loop-clock time t (0 at the flight's first state)."""
-        return 0.0 if self.t0 is None else t - self.t0
-
-    def _reference(self, t_rel: float) -> np.ndarray:
-        return self.references.at(t_rel)
-
-    def control(self, t: float, state: VehicleState, compute_start: float | None = None) -> TickResult:
-        """One tick with a good state at loop-clock time t."""
-        wall0 = time.perf_counter() if compute_start is None else compute_start
+    def _flight_time(self, t_sim: float, wall0: float) -> float:
         if self.t0 is None:
-            self.t0 = t
-            self.wall_first = wall0
+            self.t0, self.wall_first = t_sim, wall0
         self.wall_last = wall0
+        self.t_flight = t_sim - self.t0
+        return self.t_flight
+
+    def control(self, t: float, state: VehicleState, compute_start: float | None = None,
+                t_sim: float | None = None) -> TickResult:
+        """One tick with a good state. t: loop clock (time steps, failsafe timing); t_sim: the
+        simulated time the state stands for (reference and record; default t)."""
+        wall0 = time.perf_counter() if compute_start is None else compute_start
+        t_rel = self._flight_time(t if t_sim is None else t_sim, wall0)
         if self.t_last_control is None:
             dt = self.nominal_dt
         else:
             dt = min(t - self.t_last_control, MAX_DT_FACTOR * self.nominal_dt)
-        t_rel = t - self.t0
-        ref = self._reference(t_rel)
+        ref = self.references.at(t_rel)
         meas = _packed(state)
         ctl = self.controller
         status = ctl.update_array(meas, ref, dt) if dt > 0 else STATUS_BAD_STATE
@@ -240,7 +243,7 @@ class FlightLoop:
         self.stats.tick(t, time.perf_counter() - wall0)
         return TickResult(motors, status, False)
 
-    def no_state(self, t: float, compute_start: float | None = None) -> TickResult:
+    def no_state(self, t: float, compute_start: float | None = None, t_sim: float | None = None) -> TickResult:
         """One tick without a good state (rejected or stale): the declared failsafe output."""
         wall0 = time.perf_counter() if compute_start is None else compute_start
         if not self.armed:
@@ -250,13 +253,14 @@ class FlightLoop:
         else:
             motors = self.hover
         self.failsafe = True
-        if self.recorder is not None and self.last_good_state is not None:
-            st = self.last_good_state
-            ctl = self.controller
-            out = ctl.out.copy()
-            out[self._motor] = motors
-            self.recorder.add(self.elapsed(t), _packed(st), self._reference(self.elapsed(t)), out,
-                              st.rotor_speeds, st.landed, STATUS_BAD_STATE)
+        if self.last_good_state is not None:  # a flight is under way: the tick counts in its time
+            t_rel = self._flight_time(t if t_sim is None else t_sim, wall0)
+            if self.recorder is not None:
+                st = self.last_good_state
+                out = self.controller.out.copy()
+                out[self._motor] = motors
+                self.recorder.add(t_rel, _packed(st), self.references.at(t_rel), out,
+                                  st.rotor_speeds, st.landed, STATUS_BAD_STATE)
         self.stats.tick(t, time.perf_counter() - wall0, failsafe=True)
         return TickResult(motors, STATUS_BAD_STATE, True)
 
@@ -390,7 +394,7 @@ class LockstepRunner(LinkRunner):
         result = loop.control(t, sample.state, wall0)
         self._answer(sample.time_usec, result)
         self._trim_streams(sample)
-        if self._done(loop.elapsed(t)):
+        if self._done(loop.t_flight):
             self.finished = True
 
     def _answer(self, time_usec: int, result: TickResult) -> None:
@@ -418,6 +422,7 @@ class DeadlineScheduler:
         if now > self.deadline + self.period_s:  # late by more than a period: skip, do not burst
             skipped = int((now - self.deadline) / self.period_s)
             self.deadline += skipped * self.period_s
+        idle(0.0)  # always take in what has arrived, even when the tick is already late
         while True:
             remaining = self.deadline - self.clock()
             if remaining <= 0:
@@ -443,6 +448,7 @@ class RealtimeRunner(LinkRunner):
         self._latest_at = -math.inf
         self._bad = False  # the newest state message was rejected
         self._fresh = False  # a good state arrived since the previous tick
+        self._t_sim = -math.inf
 
     def _absorb(self, timeout_s: float) -> None:
         for msg in self.port.receive(timeout_s):
@@ -476,14 +482,20 @@ class RealtimeRunner(LinkRunner):
             if start is None:
                 start = tick
             t = (tick - start) * self.speed
+            # The flight follows simulated time: the state's, extrapolated by its age up to one
+            # period, never backwards. A simulator that lags or stalls (or a stall of this machine)
+            # then holds the reference back instead of leaving it running ahead of the vehicle.
+            age = min(tick - self._latest_at, self.loop.nominal_dt / self.speed)
+            t_sim = max(latest.time_usec / 1e6 + age * self.speed, self._t_sim)
+            self._t_sim = t_sim
             if not self._fresh:
                 loop.stats.state_late()
             if self._bad or tick - self._latest_at > STALE_AFTER_S:  # wall-clock staleness
-                result = loop.no_state(t, wall0)
+                result = loop.no_state(t, wall0, t_sim)
             else:
                 assert latest.state is not None
-                result = loop.control(t, latest.state, wall0)
+                result = loop.control(t, latest.state, wall0, t_sim)
             self._fresh = False
             self.port.send(actuator_controls(latest.time_usec, result.motors, loop.armed, lockstep=False))
-            if self._done(loop.elapsed(t)):
+            if self._done(loop.t_flight):
                 self.finished = True

@@ -218,8 +218,6 @@ class TcpServerLink(ByteLink):
         self.address = self.listener.getsockname()
         self.sock: socket.socket | None = None
         self.peer: tuple[str, int] | None = None
-        self.connections = 0
-        self.disconnections = 0
         self._next_accept = 0.0
 
     def filenos(self) -> list[int]:
@@ -242,7 +240,6 @@ class TcpServerLink(ByteLink):
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         sock.setblocking(False)
         self.sock, self.peer = sock, peer
-        self.connections += 1
         self.generation += 1
 
     def read(self) -> bytes:
@@ -274,7 +271,6 @@ class TcpServerLink(ByteLink):
             self.sock.close()
             self.sock = None
             self.peer = None
-            self.disconnections += 1
 
     @property
     def connected(self) -> bool:

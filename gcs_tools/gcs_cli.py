@@ -40,6 +40,7 @@ DEFAULT_FLY_TIMEOUT_S = 300.0
 DEFAULT_HEARTBEAT_TIMEOUT_S = 30.0
 HOME_WAIT_S = 3.0
 PROGRESS_INTERVAL_S = 0.25
+RECORD_LINGER_S = 0.2
 
 
 class CliError(Exception):
@@ -458,22 +459,22 @@ BUILDER_OPTIONS = ("north", "east", "hold_s", "radius", "period", "turns", "cent
 
 
 def _paper_mission(args: argparse.Namespace, vehicle: Vehicle) -> list[ms.MissionItem]:
-    """The step or circle mission to fly; --frame global places it about the vehicle's home."""
-    home = DEFAULT_HOME
-    if args.frame == "global":
-        home = _vehicle_home(vehicle)
-        if home is None:
-            raise Failed("the vehicle sent no HOME_POSITION, which --frame global needs")
+    """The step or circle mission in the global frame, placed about the vehicle's home."""
+    home = _vehicle_home(vehicle)
+    if home is None:
+        raise Failed("the vehicle sent no HOME_POSITION, which --frame global needs")
     return _build(args.mission, args, home)
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
-    file_items = None
-    if args.mission not in CASES:
+    # Bad options or a bad file fail before the vehicle is touched.
+    if args.mission in CASES:
+        items = _build(args.mission, args, DEFAULT_HOME)
+    else:
         given = [n for n in BUILDER_OPTIONS if getattr(args, n) is not None]
         if given:
             raise CliError(f"--{given[0].replace('_', '-')} applies to the step and circle missions, not to a file")
-        file_items = _read_file(args.mission, args).items  # a bad file fails before the vehicle is touched
+        items = _read_file(args.mission, args).items
     deadline = time.monotonic() + args.timeout
     session = bridge = None
     if args.bridge:
@@ -487,7 +488,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
             vehicle.listeners.append(lambda _m: bridge.tick())
         if vehicle.state.armed:
             raise Failed("the vehicle is armed already: land and disarm it before flying a new mission")
-        items = file_items if file_items is not None else _paper_mission(args, vehicle)
+        if args.mission in CASES and args.frame == "global":
+            items = _paper_mission(args, vehicle)
         progress = FlyProgress(vehicle, items)
         vehicle.listeners.append(progress.tick)
         _print_items(items, sys.stderr)
@@ -706,6 +708,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         _log("interrupted: writing what was recorded")
     finally:
+        time.sleep(RECORD_LINGER_S)  # samples already on their way complete the last rows
         sub.undeclare()
         session.close()
     try:

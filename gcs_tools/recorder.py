@@ -105,9 +105,9 @@ class Recorder:
                 self._status(payload)
                 return
             if topic == "extended_state":
-                t = payload.get("t_sim_s")
-                if t is not None:
-                    self._landed.append((float(t), 1.0 if payload["landed_state"] == 1 else 0.0))
+                t = payload.get("t_sim_s")  # None: heard before any stamped sample, so before them all
+                self._landed.append((-math.inf if t is None else float(t),
+                                     1.0 if payload["landed_state"] == 1 else 0.0))
                 return
             try:
                 values = _extract(topic, payload)
@@ -142,8 +142,9 @@ class Recorder:
             self.origin_ms = ms
 
     def _check_duration(self, ms: int) -> None:
+        """Done at the first tick past the window: by then the window's last tick has arrived whole."""
         if self.duration_s is not None and self.origin_ms is not None and \
-                ms - self.origin_ms >= self.duration_s * 1000.0:
+                ms - self.origin_ms > self.duration_s * 1000.0:
             self.done.set()
 
     def columns(self) -> dict[str, np.ndarray]:

@@ -542,6 +542,8 @@ class Vehicle:
                                  f"running, and sending to this port?") from None
         self.target_system = found[0]
         self.state.system_id = self.target_system
+        self._next_heartbeat = 0.0  # a udpin link can send only now that it has heard the vehicle
+        self._service(time.monotonic())
         return self.state
 
     # -- exchanges --------------------------------------------------------------------------

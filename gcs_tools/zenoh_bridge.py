@@ -41,7 +41,10 @@ class Qos:
     express: bool = True
 
 
-TELEMETRY_QOS = Qos(zenoh.CongestionControl.DROP, zenoh.Priority.DATA)
+# Telemetry is batched (express off): with express on, each sample is a batch of its own and
+# the two-batch queue overflows, so DROP loses samples whenever the tx thread is descheduled
+# for a millisecond (measured on a busy 2-core machine); batching costs no latency here.
+TELEMETRY_QOS = Qos(zenoh.CongestionControl.DROP, zenoh.Priority.DATA, express=False)
 EVENT_QOS = Qos(zenoh.CongestionControl.BLOCK, zenoh.Priority.DATA_HIGH)
 EVENT_TOPICS = frozenset({"statustext", "home", "extended_state"})
 
@@ -124,6 +127,15 @@ class TelemetryBridge:
         v = self.vehicles.get(sysid)
         if v is None:
             v = self.vehicles[sysid] = VehicleChannel(sysid)
+            # Every key is declared as soon as the vehicle is heard: zenoh may lose the first
+            # sample put right after a declaration (measured: ~1 % within 1 ms).
+            keys = [(schema.telemetry_key(sysid, t), EVENT_QOS if t in EVENT_TOPICS else TELEMETRY_QOS)
+                    for t in schema.TOPICS]
+            keys += [(schema.status_key(sysid), EVENT_QOS), (schema.mission_key(sysid), EVENT_QOS)]
+            for key, qos in keys:
+                v.publishers[key] = self.session.declare_publisher(
+                    key, encoding=zenoh.Encoding.APPLICATION_JSON, congestion_control=qos.congestion,
+                    priority=qos.priority, express=qos.express)
             v.queryable = self.session.declare_queryable(f"{schema.KEY_ROOT}/{sysid}/**",
                                                          lambda q, v=v: self._answer(q, v))
             self.log(f"vehicle {sysid} seen")
@@ -137,14 +149,9 @@ class TelemetryBridge:
             if query.key_expr.intersects(key):
                 query.reply(key, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
 
-    def _put(self, v: VehicleChannel, key: str, qos: Qos, payload: dict[str, Any]) -> None:
+    def _put(self, v: VehicleChannel, key: str, payload: dict[str, Any]) -> None:
         data = schema.encode(payload)
-        pub = v.publishers.get(key)
-        if pub is None:
-            pub = v.publishers[key] = self.session.declare_publisher(
-                key, encoding=zenoh.Encoding.APPLICATION_JSON, congestion_control=qos.congestion,
-                priority=qos.priority, express=qos.express)
-        pub.put(data)
+        v.publishers[key].put(data)
         with self._lock:
             v.latest[key] = data
         self.published += 1
@@ -156,7 +163,7 @@ class TelemetryBridge:
                 "endpoint": self.endpoint}
         fields = {**v.status, "landed_state": v.landed[0], "landed": v.landed[1],
                   "mission": dict(v.mission), "link": link}
-        self._put(v, schema.status_key(v.sysid), EVENT_QOS,
+        self._put(v, schema.status_key(v.sysid),
                   schema.envelope(v.sysid, "status", v.t_sim_s, t_wall, fields))
 
     def _set_connected(self, v: VehicleChannel, connected: bool, t_wall: float) -> None:
@@ -228,7 +235,7 @@ class TelemetryBridge:
                 changed = True
                 v.mission["reached"] = msg.seq
                 event = "reached"
-            self._put(v, schema.mission_key(sysid), EVENT_QOS,
+            self._put(v, schema.mission_key(sysid),
                       schema.envelope(sysid, "mission", v.t_sim_s, t_wall, {**v.mission, "event": event}))
             if changed:
                 self._publish_status(v, t_wall)
@@ -242,8 +249,7 @@ class TelemetryBridge:
                 v.t_sim_s = t_sim
                 self._restarted(v, t_wall)
             v.t_sim_s = t_sim if v.t_sim_s is None else max(t_sim, v.t_sim_s)
-        qos = EVENT_QOS if topic in EVENT_TOPICS else TELEMETRY_QOS
-        self._put(v, schema.telemetry_key(sysid, topic), qos,
+        self._put(v, schema.telemetry_key(sysid, topic),
                   schema.envelope(sysid, topic, v.t_sim_s if t_sim is None else t_sim, t_wall, fields))
         if topic == "extended_state":
             landed = (fields["landed_state"], fields["landed"])

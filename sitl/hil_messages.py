@@ -8,9 +8,10 @@ Messages out (MAVLink common; the PX4 Simulator MAVLink API plus two extras):
   (pose about home), child_frame_id MAV_FRAME_BODY_FRD. The spec (ROS REP 147) puts the
   twist in the child frame, so `vx, vy, vz` are the velocity in body FRD; rates are body
   FRD. Covariances unknown (NaN first element, as the spec says). `reset_counter` counts
-  plant resets. It carries what the vehicle's estimator would output (`Plant.measured()`:
-  truth in the ideal profile, truth plus estimate noise otherwise), `estimator_type`
-  MAV_ESTIMATOR_TYPE_MOCAP, because that is what the in-process loop feeds the controller.
+  plant resets. It carries what the vehicle's estimator would output
+  (`Plant.measured_array()`: truth in the ideal profile, truth plus estimate noise
+  otherwise), `estimator_type` MAV_ESTIMATOR_TYPE_MOCAP, because that is what the
+  in-process loop feeds the controller; HIL_STATE_QUATERNION and plant.csv carry the truth.
 - HIL_SENSOR (107): accel, gyro, mag, baro, with `fields_updated` saying which are new.
 - HIL_GPS (113): 3D fix, degE7, mm AMSL, cm/s NED, HDOP/VDOP x100.
 - ESC_STATUS (291): rotor speeds in rpm, ceil(n/4) messages (index 0: rotors 1-4, index 4:

@@ -9,7 +9,7 @@ The exchange (lockstep, the default). The plant steps at `--rate` (1 kHz), the l
 n = rate / sensor_rate physics steps. For exchange k, with time_usec = k * 1e6 / sensor_rate
 (an exact integer):
 
-    plant -> autopilot   state at t_k: ESC_STATUS, [EXTENDED_SYS_STATE], HIL_SENSOR,
+    plant -> autopilot   state at t_k: [ESC_STATUS x2], [EXTENDED_SYS_STATE], HIL_SENSOR,
                          [HIL_GPS], ODOMETRY, HIL_STATE_QUATERNION
     autopilot -> plant   HIL_ACTUATOR_CONTROLS answering t_k (time_usec >= t_k)
     plant                holds that command over n physics steps, then sends t_{k+1}
@@ -29,12 +29,21 @@ Real time (`--realtime [--speed F]`): physics steps are paced by the monotonic c
 Simulated time starts with the first autopilot; when the autopilot goes away the motors stop
 (an ESC losing its signal) and the vehicle falls, as hardware would.
 
-Both modes: HEARTBEAT at 1 Hz of wall time; SET_MESSAGE_INTERVAL (COMMAND_LONG 511) changes
-the rate of HIL_SENSOR, HIL_GPS, HIL_STATE_QUATERNION, ODOMETRY and ESC_STATUS (PX4 asks
-for HIL_STATE_QUATERNION this way); a status line on stderr every `--status-interval` s;
+Message rates: ODOMETRY, HIL_STATE_QUATERNION and HIL_SENSOR every step (in HIL_SENSOR the
+IMU every step, mag at 100 Hz, baro at 50 Hz, as `fields_updated` says), HIL_GPS at 10 Hz,
+ESC_STATUS at 50 Hz, EXTENDED_SYS_STATE on change and at 1 Hz; messages of one step go out
+in one write, ODOMETRY before HIL_STATE_QUATERNION so that a reader knows at once which one
+carries the state. SET_MESSAGE_INTERVAL (COMMAND_LONG 511) changes the rate of HIL_SENSOR,
+HIL_GPS, HIL_STATE_QUATERNION, ODOMETRY and ESC_STATUS (PX4 asks for HIL_STATE_QUATERNION
+this way; octo-autopilot turns off the two it does not read).
+
+Both modes: HEARTBEAT at 1 Hz of wall time; a status line on stderr every `--status-interval` s;
 clean exit on SIGINT/SIGTERM. A disconnected autopilot is waited for; `--reset-on-connect`
 starts every new connection with the vehicle on the ground at t = 0. Bytes that are not
 MAVLink, bad CRCs, unknown messages and bad controls are counted, never fatal.
+
+Speed: in lockstep the two processes strictly alternate, so `--cpu N` given to both puts
+them on one CPU, where each wake-up is cheap (see autopilot.transport.pin_to_cpu).
 """
 from __future__ import annotations
 
@@ -437,7 +446,8 @@ class SimulatorServer:
                 self.session.reset()
             self._batch_sent = False
             self._next_heartbeat = 0.0
-            self.print(f"autopilot connected ({link.describe()})")
+            peer = getattr(link, "peer", None)
+            self.print(f"autopilot connected{f' from {peer[0]}:{peer[1]}' if peer else ''} on {link.describe()}")
         elif self._was_connected and not link.connected:
             self.session.peer_lost()
             self._batch_sent = False

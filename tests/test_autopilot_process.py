@@ -1,7 +1,6 @@
 """octo-autopilot: its loop logic and failsafe, and the process against a scripted simulator."""
 from __future__ import annotations
 
-import math
 import signal
 import socket
 import subprocess
@@ -14,7 +13,6 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.airframe import load_airframe
-from autopilot.geodesy import LocalTangentPlane
 from autopilot.loop_stats import LoopStats
 from autopilot.references import StepReference
 from autopilot.sim_link_loop import (FAILSAFE_HOLD_S, MAX_DT_FACTOR, DeadlineScheduler, FlightLoop,
@@ -97,6 +95,7 @@ def test_deadline_scheduler_keeps_a_fixed_grid_and_skips_rather_than_bursts():
 
     sched = DeadlineScheduler(0.002, spin_s=0.0, clock=lambda: now[0])
     starts = [sched.wait(idle)[0] for _ in range(3)]
+    assert waits[0] == 0.0 and waits[1] == 0.0 and waits[2] == pytest.approx(0.002)  # drains first, then waits
     assert starts == pytest.approx([0.0, 0.002, 0.004])
     now[0] += 0.0071  # a stall: deadlines 0.006 and 0.008 pass unserved
     start, skipped = sched.wait(idle)
@@ -150,15 +149,19 @@ class FakeSimulator:
     def __init__(self, port: int) -> None:
         self.port = MavlinkPort(TcpServerLink("127.0.0.1", port), 1, 200)
         self.received: list[mavlink.MAVLink_message] = []
+        self._seen = 0  # received[:_seen] have been looked at by wait_for
 
     def wait_for(self, kind: str, timeout: float = WAIT_S) -> mavlink.MAVLink_message:
         end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            for m in self.port.receive(0.05):
-                self.received.append(m)
+        while True:
+            while self._seen < len(self.received):
+                m = self.received[self._seen]
+                self._seen += 1
                 if m.get_type() == kind:
                     return m
-        raise AssertionError(f"no {kind} within {timeout} s")
+            if time.monotonic() >= end:
+                raise AssertionError(f"no {kind} within {timeout} s")
+            self.received += self.port.receive(0.05)
 
     def state(self, time_usec: int, x: np.ndarray = REST) -> mavlink.MAVLink_message:
         self.port.send(hil.odometry(x, time_usec))
@@ -265,3 +268,26 @@ def test_realtime_goes_to_failsafe_when_state_stops_and_resumes(tmp_path):
     assert after and not any(np.allclose(u, hover) for u in after)
     err = (tmp_path / "autopilot.err").read_text()
     assert "failsafe ticks" in err and "failsafe ticks 0" not in err
+
+
+def test_reconnects_to_a_restarted_simulator_and_starts_a_new_flight(tmp_path):
+    port = free_port()
+    sim = FakeSimulator(port)
+    proc = start_autopilot(tmp_path, "--sim", f"tcp:127.0.0.1:{port}", "--demo", "step")
+    try:
+        sim.wait_for("HEARTBEAT")
+        first_flight = [sim.state(2000 * k) for k in range(3)]
+        sim.close()  # the simulator goes away...
+        time.sleep(0.3)
+        sim = FakeSimulator(port)  # ...and comes back, its clock at zero again
+        hb = sim.wait_for("HEARTBEAT")
+        assert sim.received[0] is hb  # HEARTBEAT first on the new connection too
+        again = sim.state(0)
+        assert again.time_usec == 0
+        # A new flight: the controller starts afresh, so the first answer repeats the first flight's.
+        np.testing.assert_allclose(again.controls, first_flight[0].controls, rtol=1e-12)
+    finally:
+        code = stop(proc)
+        sim.close()
+    assert code == 0
+    assert "reconnected" in (tmp_path / "autopilot.err").read_text()

@@ -9,7 +9,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.gcs import segments
-from autopilot.gcs.mission import MAV_CMD_OCTO_CIRCLE, MAV_CMD_OCTO_STEP, MissionItem
+from autopilot.gcs.mission import MAV_CMD_OCTO_STEP, MissionItem
 from autopilot.references import CircleReference, StepReference
 from gcs_inprocess import InProcessVehicle, circle_mission
 

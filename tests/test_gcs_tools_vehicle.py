@@ -537,3 +537,11 @@ def test_a_vehicle_that_keeps_asking_for_the_same_item_is_given_up_on() -> None:
         assert up.handle(_request(0), 0.1 * (k + 1))
     with pytest.raises(vh.VehicleTimeout, match="asked for item 0 3 times more"):
         up.handle(_request(0), 0.4)
+
+
+def test_octo_gcs_fly_global_frame_uses_the_vehicles_home(fake_for_cli) -> None:
+    port, start = fake_for_cli
+    fake = start()
+    assert _cli(port, "fly", "circle", "--frame", "global", "--turns", "1", "--timeout", "20") == 0
+    circle = fake.mission[0]
+    assert (circle.frame, circle.x, circle.y, circle.z, circle.param3) == (3, 473977420, 85455940, 5.0, 1.0)

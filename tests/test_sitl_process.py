@@ -101,6 +101,7 @@ class FakeAutopilot:
             link = TcpClientLink("127.0.0.1", port)
             assert link.connect(timeout_s=WAIT_S)
         self.port = MavlinkPort(link, 1, 1)
+        self.pending: list[mavlink.MAVLink_message] = []
 
     def send(self, *msgs: mavlink.MAVLink_message) -> None:
         self.port.send(*msgs)
@@ -109,18 +110,23 @@ class FakeAutopilot:
         self.send(mavlink.MAVLink_heartbeat_message(14, 0, 0, 0, 3, 3))
 
     def collect(self, seconds: float) -> list[mavlink.MAVLink_message]:
-        end, out = time.monotonic() + seconds, []
+        end, out = time.monotonic() + seconds, self.pending
+        self.pending = []
         while time.monotonic() < end:
             out += self.port.receive(max(0.0, min(0.05, end - time.monotonic())))
         return out
 
     def wait_for(self, pred: Callable[[mavlink.MAVLink_message], bool], timeout: float = WAIT_S):
+        """The first message that satisfies pred; those after it in the same read are kept."""
         end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            for m in self.port.receive(0.05):
+        while True:
+            while self.pending:
+                m = self.pending.pop(0)
                 if pred(m):
                     return m
-        raise AssertionError("expected message did not arrive")
+            if time.monotonic() >= end:
+                raise AssertionError("expected message did not arrive")
+            self.pending = self.port.receive(0.05)
 
     def next_state(self, timeout: float = WAIT_S):
         return self.wait_for(lambda m: m.get_type() == "ODOMETRY", timeout)

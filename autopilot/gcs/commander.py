@@ -68,7 +68,6 @@ class _Offboard:
     def __init__(self, commander: "Commander") -> None:
         self.commander = commander
         self.hold = Program([HoldForever()])
-        self.done = False
 
     def reference(self, t: float, ref: np.ndarray, ctx: Context) -> np.ndarray:
         sp = self.commander.offboard_sp
@@ -78,7 +77,7 @@ class _Offboard:
         return offboard.offboard_reference(sp, ref, dt)
 
     def advance(self, t: float, ctx: Context) -> None:
-        return None
+        """Offboard never finishes by itself (the mode or the setpoint timeout ends it)."""
 
 
 class Commander:
@@ -111,6 +110,7 @@ class Commander:
         self._landing = False
         self._landed_at: float | None = None
         self._failsafe_since = 0.0
+        self._mission_reachable = True  # cached check_reachable of the stored mission (pre-arm check 4)
         self.store.listeners.append(self._on_mission_replaced)
         a = controller.airframe
         self.weight_N = controller.nominal[0] * a.gravity
@@ -133,7 +133,8 @@ class Commander:
                 prev = segments_rest(state)
             else:
                 prev = self._ref if self._ref is not None else segments_rest(state)
-            assert self.program is not None
+            if self.program is None:  # armed with nothing chosen: hold
+                self.program = Program([HoldForever()])
             ref = self.program.reference(t, prev, ctx)
         self._ref = ref
         return ref
@@ -211,7 +212,7 @@ class Commander:
         if self.mode == FlightMode.AUTO_MISSION:
             if not self.store.items:
                 fails.append("no mission")
-            elif check_reachable(self.store.items, self.ltp) != mavlink.MAV_MISSION_ACCEPTED:
+            elif not self._mission_reachable:
                 fails.append("mission invalid")
         return fails
 
@@ -458,6 +459,7 @@ class Commander:
         self.statustext(mavlink.MAV_SEVERITY_INFO, f"Mission started at item {first}")
 
     def _on_mission_replaced(self) -> None:
+        self._mission_reachable = check_reachable(self.store.items, self.ltp) == mavlink.MAV_MISSION_ACCEPTED
         self.mission_started = False
         self.mission_complete = False
         self._mission_current_changed()

@@ -1,0 +1,243 @@
+"""End to end with real processes: octo-sitl + octo-autopilot in lockstep, driven through the GCS link.
+
+A pymavlink client uploads the paper's Case 2 mission, arms, starts it, watches
+MISSION_ITEM_REACHED, and the vehicle lands and disarms; the autopilot's --log time series
+must meet the Case 2 target (RMS <= 1 mm from 15 s after the mission's start) with the
+reference exactly the flight core's. Then MAVSDK (if installed) flies it as a user would.
+Every wait is bounded; the children are killed in `finally`.
+"""
+from __future__ import annotations
+
+import asyncio
+import csv
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.gcs.mission import MAV_CMD_OCTO_CIRCLE
+from autopilot.references import CircleReference
+
+M = mavlink
+BIN = Path(sys.executable).parent
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Stack:
+    """octo-sitl and octo-autopilot on free ports; the autopilot's GCS endpoint sends to `client_port`."""
+
+    def __init__(self, tmp: Path, client_port: int) -> None:
+        self.sim_port = free_port()
+        self.gcs_port = free_port(socket.SOCK_DGRAM)
+        self.log = tmp / "autopilot.csv"
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.sitl = subprocess.Popen([str(BIN / "octo-sitl"), "--listen", f"tcpin:127.0.0.1:{self.sim_port}",
+                                      "--status-interval", "1000"], stdout=subprocess.DEVNULL,
+                                     stderr=open(tmp / "sitl.err", "w"), env=env)
+        self.autopilot = subprocess.Popen(
+            [str(BIN / "octo-autopilot"), "--sim", f"tcp:127.0.0.1:{self.sim_port}", "--connect-timeout", "60",
+             "--gcs", f"udp:127.0.0.1:{self.gcs_port}:127.0.0.1:{client_port}:50", "--log", str(self.log)],
+            stdout=subprocess.DEVNULL, stderr=open(tmp / "autopilot.err", "w"), env=env)
+        self.tmp = tmp
+
+    def stop(self) -> None:
+        """SIGINT the autopilot (it writes its log), then end both; bounded."""
+        for proc in (self.autopilot, self.sitl):
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+                try:
+                    proc.wait(timeout=20)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait(timeout=5)
+
+    def errors(self) -> str:
+        return "\n".join((self.tmp / n).read_text()[-3000:] for n in ("autopilot.err", "sitl.err"))
+
+
+class Client:
+    """A pymavlink-codec client on its own UDP port (sysid 255, component 190), heartbeat every second."""
+
+    def __init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.port = self.sock.getsockname()[1]
+        self.mav = M.MAVLink(None, 255, M.MAV_COMP_ID_MISSIONPLANNER)
+        self.mav.robust_parsing = True
+        self.vehicle: tuple[str, int] | None = None
+        self.next_heartbeat = 0.0
+        self.seen: list[M.MAVLink_message] = []
+
+    def send(self, msg: M.MAVLink_message) -> None:
+        assert self.vehicle is not None
+        self.sock.sendto(msg.pack(self.mav), self.vehicle)
+
+    def pump(self) -> list[M.MAVLink_message]:
+        now = time.monotonic()
+        if self.vehicle is not None and now >= self.next_heartbeat:
+            self.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+            self.next_heartbeat = now + 1.0
+        try:
+            data, addr = self.sock.recvfrom(65536)
+        except socket.timeout:
+            return []
+        self.vehicle = addr
+        msgs = [m for m in (self.mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
+        self.seen += msgs
+        return msgs
+
+    def wait(self, predicate, timeout: float, what: str, stack: Stack) -> M.MAVLink_message:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for m in self.pump():
+                if predicate(m):
+                    return m
+            if stack.autopilot.poll() is not None:
+                raise AssertionError(f"autopilot exited while waiting for {what}:\n{stack.errors()}")
+        raise AssertionError(f"timed out waiting for {what}:\n{stack.errors()}")
+
+    def command(self, stack: Stack, command: int, *params: float) -> int:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.send(M.MAVLink_command_long_message(1, 1, command, 0, *p))
+        ack = self.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command, 10, f"ACK {command}",
+                        stack)
+        return ack.result
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def circle_items(turns: float = 4.0) -> list[M.MAVLink_mission_item_int_message]:
+    return [M.MAVLink_mission_item_int_message(1, 1, 0, M.MAV_FRAME_LOCAL_NED, MAV_CMD_OCTO_CIRCLE, 1, 1,
+                                               0.25, 10.0, turns, 0.0, 0, 0, -5.0, 0),
+            M.MAVLink_mission_item_int_message(1, 1, 1, M.MAV_FRAME_LOCAL_NED, M.MAV_CMD_NAV_LAND, 0, 1,
+                                               0.0, 0.0, 0.0, math.nan, 0, 2500, 0.0, 0)]
+
+
+def read_log(path: Path) -> dict[str, np.ndarray]:
+    with open(path) as f:
+        rows = list(csv.reader(f))
+    header, data = rows[0], np.array(rows[1:], dtype=float)
+    return {name: data[:, i] for i, name in enumerate(header)}
+
+
+@pytest.mark.timeout(400)
+def test_circle_mission_through_the_gcs_link_with_real_processes(tmp_path: Path) -> None:
+    client = Client()
+    stack = Stack(tmp_path, client.port)
+    try:
+        client.wait(lambda m: m.get_type() == "HEARTBEAT" and m.type == M.MAV_TYPE_OCTOROTOR, 120, "HEARTBEAT",
+                    stack)
+        client.wait(lambda m: m.get_type() == "SYS_STATUS"
+                    and m.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK, 60, "armable", stack)
+        items = circle_items()
+        t_upload = time.monotonic()
+        client.send(M.MAVLink_mission_count_message(1, 1, len(items), 0))
+        while True:
+            m = client.wait(lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_ACK"), 10, "mission", stack)
+            if m.get_type() == "MISSION_ACK":
+                assert m.type == M.MAV_MISSION_ACCEPTED
+                break
+            client.send(items[m.seq])
+        print(f"upload {time.monotonic() - t_upload:.3f} s")
+        assert client.command(stack, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+        assert client.command(stack, M.MAV_CMD_MISSION_START, 0, 1) == M.MAV_RESULT_ACCEPTED
+        reached = []
+        while reached != [0, 1]:
+            m = client.wait(lambda m: m.get_type() == "MISSION_ITEM_REACHED", 300, f"reached after {reached}", stack)
+            reached.append(m.seq)
+        client.wait(lambda m: m.get_type() == "HEARTBEAT" and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED,
+                    60, "disarmed", stack)
+    finally:
+        stack.stop()
+        client.close()
+    cols = read_log(stack.log)
+    t = cols["t"]
+    k0 = int(np.argmax(cols["z_ref"] < -4.0))  # the circle's first tick
+    t0 = t[k0]
+    on = (t >= t0) & (t < t0 + 40.0 - 1e-9)
+    expected = CircleReference().sample(t[on] - t0)
+    for j, name in ((0, "x_ref"), (1, "y_ref"), (2, "z_ref"), (9, "yaw_ref")):
+        np.testing.assert_allclose(cols[name][on], expected[:, j], atol=1e-9, rtol=0)
+    window = (t >= t0 + 15.0) & (t < t0 + 40.0)
+    err = np.sqrt(sum((cols[a][window] - cols[a + "_ref"][window]) ** 2 for a in ("x", "y", "z")))
+    rms = float(np.sqrt(np.mean(err ** 2)))
+    print(f"circle through the GCS link: RMS from 15 s = {rms * 1e3:.4f} mm over {window.sum()} ticks")
+    assert rms <= 1e-3
+    streamed = [m for m in client.seen if m.get_type() == "POSITION_TARGET_LOCAL_NED"]
+    assert len(streamed) > 40 * 50 * 0.9  # 50 Hz over the flight
+
+
+@pytest.mark.timeout(400)
+def test_mavsdk_flies_the_circle_as_a_user_would(tmp_path: Path) -> None:
+    pytest.importorskip("mavsdk")
+    from mavsdk import ComponentType, Configuration
+    from mavsdk.asyncio import Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+    from mavsdk.plugins.mission_raw import MissionItem
+
+    port = free_port(socket.SOCK_DGRAM)
+    stack = Stack(tmp_path, port)
+
+    async def until(predicate, timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if await predicate():
+                return
+            if stack.autopilot.poll() is not None:
+                raise AssertionError(f"autopilot exited waiting for {what}:\n{stack.errors()}")
+            await asyncio.sleep(0.05)
+        raise AssertionError(f"timed out waiting for {what}:\n{stack.errors()}")
+
+    async def fly() -> list[tuple[int, int]]:
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(config) as mavsdk:
+            await mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+            system = await mavsdk.first_autopilot(timeout_s=120.0)
+            assert system is not None, stack.errors()
+            tel, act, raw = TelemetryAsync(system), ActionAsync(system), MissionRawAsync(system)
+            await until(tel.health_all_ok, 60, "healthy and armable")
+            health = await tel.health()
+            assert health.is_home_position_ok and health.is_global_position_ok and health.is_local_position_ok
+            items = [MissionItem(i.seq, i.frame, i.command, i.current, i.autocontinue, i.param1, i.param2,
+                                 i.param3, i.param4, i.x, i.y, i.z, 0) for i in circle_items(turns=1.0)]
+            await asyncio.wait_for(raw.upload_mission(items), 20)
+            down = await asyncio.wait_for(raw.download_mission(), 20)
+            assert [(i.command, i.x, i.y, i.z) for i in down] == [(i.command, i.x, i.y, i.z) for i in items]
+            await asyncio.wait_for(act.arm(), 20)
+            await until(tel.armed, 10, "armed")
+            await asyncio.wait_for(raw.start_mission(), 20)
+            await until(tel.in_air, 60, "in the air")
+            progress: list[tuple[int, int]] = []
+
+            async def landed_and_disarmed() -> bool:
+                p = await raw.mission_progress()
+                if not progress or progress[-1] != (p.current, p.total):
+                    progress.append((p.current, p.total))
+                return not await tel.armed()
+
+            await until(landed_and_disarmed, 300, "landed and disarmed")
+            assert not await tel.in_air()
+            return progress
+
+    try:
+        progress = asyncio.run(asyncio.wait_for(fly(), 380))
+    finally:
+        stack.stop()
+    assert progress[-1] == (2, 2), progress  # MAVSDK's "finished": current == total
