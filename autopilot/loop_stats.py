@@ -128,6 +128,14 @@ class LoopStats:
         """A real-time tick found no state newer than the previous tick's."""
         self.states_late += 1
 
+    def recent_p99_ms(self, window: int) -> tuple[float, float]:
+        """(period error p99, compute time p99) in ms over the last `window` ticks: O(window),
+        so the GCS link can report it every second of a long flight."""
+        p = self._periods.values[-window:]
+        c = self._compute.values[-window:]
+        err = float(np.percentile(np.abs(p - self.nominal_period_s), 99)) if len(p) else 0.0
+        return err * 1e3, (float(np.percentile(c, 99)) * 1e3 if len(c) else 0.0)
+
     def summary(self) -> LoopSummary:
         p = self._periods.values
         c = self._compute.values

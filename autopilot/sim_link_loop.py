@@ -22,6 +22,11 @@ rotor the nominal hover thrust m g / N (level, no torque: the controller's own s
 output). The controller's memory is untouched; when good state returns it resumes with the
 time step since its last run, clipped to MAX_DT_FACTOR control periods so that the gap
 does not kick its integrators. Failsafe ticks are recorded with status STATUS_BAD_STATE.
+
+With the GCS link on, a `Commander` (autopilot.gcs) gives each tick's reference and the
+armed state (`reference(t, state)` before the controller, `on_tick(...)` after it, with the
+flight time t); the runners call `between_ticks` (the GCS link's non-blocking poll) after
+each answer has gone out, so the link's work never delays an actuator answer.
 """
 from __future__ import annotations
 
@@ -29,6 +34,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -41,6 +47,9 @@ from autopilot.sim_link import StateDecoder, StateSample, actuator_controls
 from autopilot.sim_link_messages import MSG_ID_HIL_SENSOR, MSG_ID_HIL_STATE_QUATERNION, SIM_COMPID, SIM_SYSID
 from autopilot.state import VehicleState, euler_from_quaternions
 from autopilot.transport import MavlinkPort, TcpClientLink
+
+if TYPE_CHECKING:
+    from autopilot.gcs.commander import Commander
 
 STALE_AFTER_S = 0.100
 FAILSAFE_HOLD_S = 0.050
@@ -168,18 +177,21 @@ class TickResult:
 class FlightLoop:
     """ABSMC on each tick, the declared failsafe when there is no good state, and the record.
 
-    `trajectory` None means no flight plan: disarmed (all-zero answers) until one is given.
+    `trajectory` None means no flight plan: disarmed (all-zero answers) until one is given;
+    a `commander` instead gives the reference and the armed state (the GCS link).
     Reference time is measured from the first state of the flight.
     """
 
     def __init__(self, airframe: Airframe, controller: AbsmcController, rate_hz: float,
-                 trajectory: Trajectory | None = None, record: bool = False) -> None:
+                 trajectory: Trajectory | None = None, record: bool = False,
+                 commander: Commander | None = None) -> None:
         self.airframe = airframe
         self.controller = controller
         self.nominal_dt = 1.0 / rate_hz
         self.trajectory = trajectory
         self.references = ReferenceTable(trajectory or HoldReference(), self.nominal_dt)
-        self.armed = trajectory is not None
+        self.commander = commander
+        self._armed = trajectory is not None
         self.stats = LoopStats(self.nominal_dt)
         self.hover = hover_command(airframe)
         layout = controller.layout
@@ -205,6 +217,16 @@ class FlightLoop:
         self.failsafe = False
         self.stats.restart_period()
 
+    @property
+    def armed(self) -> bool:
+        """Motors on: the Commander's decision with the GCS link, else "a trajectory was given"."""
+        return self.commander.armed if self.commander is not None else self._armed
+
+    def _reference(self, t_rel: float, state: VehicleState) -> np.ndarray:
+        if self.commander is not None:
+            return self.commander.reference(t_rel, state)
+        return self.references.at(t_rel)
+
     def real_time_factor(self) -> float | None:
         """Flight time over wall time between the first and the latest tick (None before two)."""
         if self.wall_first is None or self.wall_last is None or self.wall_last <= self.wall_first:
@@ -228,11 +250,13 @@ class FlightLoop:
             dt = self.nominal_dt
         else:
             dt = min(t - self.t_last_control, MAX_DT_FACTOR * self.nominal_dt)
-        ref = self.references.at(t_rel)
+        ref = self._reference(t_rel, state)
         meas = _packed(state)
         ctl = self.controller
         status = ctl.update_array(meas, ref, dt) if dt > 0 else STATUS_BAD_STATE
         motors = ctl.out[self._motor].copy() if self.armed else np.zeros(self.airframe.n_rotors)
+        if self.commander is not None:
+            self.commander.on_tick(t_rel, state, ctl.out, status)
         self.t_last_control = t
         self.t_last_good = t
         self.last_good_state = state
@@ -259,8 +283,9 @@ class FlightLoop:
                 st = self.last_good_state
                 out = self.controller.out.copy()
                 out[self._motor] = motors
-                self.recorder.add(t_rel, _packed(st), self.references.at(t_rel), out,
-                                  st.rotor_speeds, st.landed, STATUS_BAD_STATE)
+                ref = (self.commander.current_reference() if self.commander is not None
+                       else self.references.at(t_rel))
+                self.recorder.add(t_rel, _packed(st), ref, out, st.rotor_speeds, st.landed, STATUS_BAD_STATE)
         self.stats.tick(t, time.perf_counter() - wall0, failsafe=True)
         return TickResult(motors, STATUS_BAD_STATE, True)
 
@@ -279,8 +304,9 @@ class LinkRunner:
     def __init__(self, loop: FlightLoop, port: MavlinkPort, decoder: StateDecoder,
                  duration_s: float | None = None, log: Callable[[str], None] = print,
                  connect_timeout_s: float | None = None, trim_streams: bool = True,
-                 spin_s: float = 0.0) -> None:
+                 spin_s: float = 0.0, between_ticks: Callable[[], None] = lambda: None) -> None:
         self.loop = loop
+        self.between_ticks = between_ticks
         self.trim_streams = trim_streams
         self.spin_s = spin_s
         self._streams_trimmed = False
@@ -368,6 +394,7 @@ class LockstepRunner(LinkRunner):
                     self._on_sample(sample, wall0)
                 if self.finished:
                     break
+            self.between_ticks()  # the answers are out: the simulator steps while the GCS link works
 
     def _on_sample(self, sample: StateSample, wall0: float) -> None:
         loop = self.loop
@@ -477,6 +504,7 @@ class RealtimeRunner(LinkRunner):
             self._heartbeat(tick)
             latest = self._latest
             if latest is None:  # nothing to act on yet: no answer before the first state
+                self.between_ticks()
                 continue
             wall0 = time.perf_counter()
             if start is None:
@@ -497,5 +525,6 @@ class RealtimeRunner(LinkRunner):
                 result = loop.control(t, latest.state, wall0, t_sim)
             self._fresh = False
             self.port.send(actuator_controls(latest.time_usec, result.motors, loop.armed, lockstep=False))
+            self.between_ticks()  # in the slack before the next deadline
             if self._done(loop.t_flight):
                 self.finished = True

@@ -5,6 +5,9 @@
    JIT compilation excluded: one short warm-up flight runs first). Target: >= 50x.
 2. One ABSMC step, `AbsmcController.update(state, ref)`: median and p99 over `--calls`
    calls after a warm-up, states and references along the circle. Target: <= 50 us median.
+3. The same circle over the simulator link in lockstep (`octo-sitl` + `octo-autopilot` as two
+   processes, plant 1 kHz, control 500 Hz, both pinned to CPU 0), `--link-runs` times.
+   Target: >= 10x real time. `--link-runs 0` skips it.
 
 Run: python benchmarks/bench_inprocess.py [--json FILE]
 """
@@ -30,6 +33,24 @@ from gcs_tools.inprocess import RunConfig, run_in_process
 
 TARGET_RTF = 50.0
 TARGET_STEP_US = 50.0
+TARGET_LINK_RTF = 10.0
+
+
+def bench_link(runs: int) -> dict[str, Any]:
+    """Fly the circle over the lockstep link `runs` times; real-time factor of each flight."""
+    import tempfile
+
+    from gcs_tools.over_link import run_over_link
+
+    results = []
+    for _ in range(runs):
+        with tempfile.TemporaryDirectory() as tmp:
+            res = run_over_link(RunConfig(case="circle"), Path(tmp))
+        results.append({"sim_s": res.sim_seconds, "wall_s": res.wall_seconds,
+                        "real_time_factor": res.sim_seconds / res.wall_seconds})
+    rtfs = [r["real_time_factor"] for r in results]
+    return {"runs": results, "median_rtf": statistics.median(rtfs), "best_rtf": max(rtfs),
+            "target_rtf": TARGET_LINK_RTF}
 
 
 def bench_inprocess(runs: int) -> dict[str, Any]:
@@ -82,7 +103,7 @@ def bench_controller_step(calls: int, warmup: int, rate_hz: float = 500.0) -> di
             "target_over_median": TARGET_STEP_US / median}
 
 
-def table(inproc: dict[str, Any], step: dict[str, Any]) -> str:
+def table(inproc: dict[str, Any], step: dict[str, Any], link: dict[str, Any] | None) -> str:
     """The figures as a small plain-text table."""
     lines = ["in-process circle, 40 s simulated (real-time factor = sim s / flight-loop wall s)",
              f"{'run':>5} {'loop wall (s)':>14} {'total wall (s)':>15} {'real-time factor':>17}"]
@@ -96,6 +117,12 @@ def table(inproc: dict[str, Any], step: dict[str, Any]) -> str:
         f"median {step['median_us']:.1f} us, p99 {step['p99_us']:.1f} us, mean {step['mean_us']:.1f} us; "
         f"target <= {TARGET_STEP_US:g} us median: {step['target_over_median']:.2f} x faster than the target",
     ]
+    if link is not None:
+        lines += ["", "circle over the lockstep simulator link, two processes (wall s from the autopilot's start)"]
+        for i, r in enumerate(link["runs"], start=1):
+            lines.append(f"{i:>5} {r['wall_s']:>14.3f} {'':>15} {r['real_time_factor']:>16.1f}x")
+        lines.append(f"median {link['median_rtf']:.1f}x, best {link['best_rtf']:.1f}x; target >= "
+                     f"{TARGET_LINK_RTF:g}x; in-process/link ratio {inproc['median_rtf'] / link['median_rtf']:.0f}")
     return "\n".join(lines)
 
 
@@ -104,15 +131,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs", type=int, default=3, help="circle flights (default: %(default)s)")
     parser.add_argument("--calls", type=int, default=20000, help="timed controller calls (default: %(default)s)")
     parser.add_argument("--warmup", type=int, default=2000, help="untimed controller calls first (default: %(default)s)")
+    parser.add_argument("--link-runs", type=int, default=2,
+                        help="circle flights over the lockstep link (default: %(default)s; 0 skips)")
     parser.add_argument("--json", metavar="FILE", type=Path, default=None, help="also write the figures as JSON")
     args = parser.parse_args(argv)
     inproc = bench_inprocess(args.runs)
     step = bench_controller_step(args.calls, args.warmup)
-    print(table(inproc, step))
+    link = bench_link(args.link_runs) if args.link_runs > 0 else None
+    print(table(inproc, step, link))
     if args.json is not None:
         machine = {"python": sys.version.split()[0], "platform": platform.platform(),
                    "processor": platform.processor() or platform.machine(), "numpy": np.__version__}
-        args.json.write_text(json.dumps({"inprocess_circle": inproc, "controller_step": step,
+        args.json.write_text(json.dumps({"inprocess_circle": inproc, "controller_step": step, "link_circle": link,
                                          "machine": machine}, indent=2) + "\n")
     return 0
 

@@ -16,7 +16,7 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TextIO
 
@@ -32,6 +32,7 @@ class ChildSpec:
     argv: Sequence[str]
     ready_tcp_port: int | None = None  # started when something accepts on 127.0.0.1:port
     env: dict[str, str] | None = None
+    on_line: Callable[[str], None] | None = None  # called with each line the child prints
 
 
 @dataclass
@@ -61,6 +62,13 @@ def port_open(port: int, host: str = "127.0.0.1") -> bool:
         return False
 
 
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    """A TCP port nothing listens on now (the OS's pick)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
 def port_free(port: int, host: str = "127.0.0.1", kind: int = socket.SOCK_STREAM) -> bool:
     """True when nothing is bound to host:port (TCP or UDP)."""
     with socket.socket(socket.AF_INET, kind) as s:
@@ -84,6 +92,8 @@ class Stack:
         for raw in iter(child.proc.stdout.readline, b""):
             line = raw.decode(errors="replace").rstrip()
             child.tail.append(line)
+            if child.spec.on_line is not None:
+                child.spec.on_line(line)
             if self.echo is not None:
                 with self._lock:
                     self.echo.write(f"[{child.name}] {line}\n")
@@ -103,14 +113,14 @@ class Stack:
             deadline = time.monotonic() + ready_timeout_s
             while not port_open(spec.ready_tcp_port):
                 if not child.alive():
-                    raise self._failure(child, "exited before it was ready")
+                    raise self.failure(child, "exited before it was ready")
                 if time.monotonic() > deadline:
-                    raise self._failure(child, f"not accepting on port {spec.ready_tcp_port} "
+                    raise self.failure(child, f"not accepting on port {spec.ready_tcp_port} "
                                                f"after {ready_timeout_s:g} s")
                 time.sleep(0.05)
         return child
 
-    def _failure(self, child: Child, what: str) -> ChildFailed:
+    def failure(self, child: Child, what: str) -> ChildFailed:
         if child.reader is not None:
             child.reader.join(timeout=0.5)
         rc = child.proc.poll()
@@ -122,7 +132,7 @@ class Stack:
         """Raise ChildFailed naming the first child that has exited."""
         for child in self.children:
             if not child.alive():
-                raise self._failure(child, "exited")
+                raise self.failure(child, "exited")
 
     def wait_any(self, timeout_s: float | None = None, poll_s: float = 0.1) -> Child | None:
         """Block until a child exits (returned) or the timeout passes (None)."""

@@ -156,7 +156,8 @@ class Recorder:
             origin = self.origin_ms
         if self.time_origin == "reference" and origin is None:
             raise ValueError("the reference never changed during the recording: start recording before "
-                             "the mission starts, or use the time origin 'first'")
+                             f"the mission starts, or use the time origin 'first' (samples per topic: "
+                             f"{self.stats.samples})")
         complete = [(ms, r) for ms, r in rows if all(t in r for t in REQUIRED_TOPICS)]
         self.stats.incomplete_rows = len(rows) - len(complete)
         if self.time_origin == "first" and complete:

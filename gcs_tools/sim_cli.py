@@ -1,8 +1,9 @@
 """`octo-sim`: fly one of the paper's cases and write timeseries.csv, metrics.json and figures.
 
 `octo-sim demo step|circle --in-process` flies the plant and the ABSMC in this process
-(gcs_tools.inprocess). Without --in-process the case is to be flown over the MAVLink links
-by octo-sitl and octo-autopilot (`run_over_link`, not wired yet). Either way the artefacts
+(gcs_tools.inprocess). Without --in-process the case is flown over the simulator MAVLink
+link by separate octo-sitl and octo-autopilot processes (gcs_tools.over_link), in lockstep
+or, with --realtime, on the wall clock. Either way the artefacts
 are made the same way: metrics and figures from the written CSV file, so that metrics.json
 can be recomputed from timeseries.csv alone.
 """
@@ -69,8 +70,11 @@ def build_parser() -> argparse.ArgumentParser:
                     "metrics.json and figures into --out.")
     demo.add_argument("case", choices=CASES, help="step: Case 1, circle: Case 2")
     demo.add_argument("--in-process", action="store_true",
-                      help="fly plant and controller in this process (default: off, i.e. over "
-                           "MAVLink, which needs octo-sitl and octo-autopilot)")
+                      help="fly plant and controller in this process (default: off, i.e. as two "
+                           "processes, octo-sitl and octo-autopilot, over the MAVLink simulator link)")
+    demo.add_argument("--realtime", action="store_true",
+                      help="over the link: pace both processes by the wall clock instead of lockstep "
+                           "(default: lockstep)")
     demo.add_argument("--out", metavar="DIR", default=None,
                       help="output directory (default: runs/<YYYYmmdd-HHMMSS>-<case>/)")
     demo.add_argument("--profile", choices=("ideal", "realistic"), default="ideal",
@@ -121,10 +125,15 @@ def run_in_process(cfg: Any, progress: Progress | None = None) -> Any:
     return fly(cfg, progress=progress)
 
 
-def run_over_link(cfg: Any, progress: Progress | None = None) -> Any:
-    """Fly the case through octo-sitl and octo-autopilot over MAVLink (not wired yet)."""
-    raise CliError("flying over MAVLink needs octo-sitl and octo-autopilot, which octo-sim cannot "
-                   "start yet; use --in-process to fly plant and controller in one process")
+def run_over_link(cfg: Any, out: Path, progress: Progress | None = None, realtime: bool = False) -> Any:
+    """Fly the case through separate octo-sitl and octo-autopilot processes (gcs_tools.over_link)."""
+    from gcs_tools.launcher import ChildFailed
+    from gcs_tools.over_link import run_over_link as fly
+
+    try:
+        return fly(cfg, out, progress=progress, realtime=realtime)
+    except ChildFailed as exc:
+        raise CliError(str(exc)) from None
 
 
 class ProgressLine:
@@ -197,19 +206,24 @@ def demo(args: argparse.Namespace) -> int:
         cfg = make_config(args)
     except ValueError as exc:
         raise CliError(f"bad option: {exc}") from None
-    fly = run_in_process if args.in_process else run_over_link
     out = Path(args.out) if args.out is not None else _default_out(args.case)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise CliError(f"cannot create output directory {out}: {exc.strerror}") from None
 
-    mode = "in-process" if args.in_process else "over MAVLink"
+    if args.in_process and args.realtime:
+        raise CliError("--realtime needs the two processes: drop --in-process")
+    mode = "in-process" if args.in_process else ("over MAVLink, real time" if args.realtime
+                                                  else "over MAVLink, lockstep")
     print(f"{PROG}: flying {args.case} ({cfg.duration:g} s, {mode}, profile {args.profile}, "
           f"gains {args.gains}, airframe {airframe.name}) -> {out}", file=sys.stderr)
     progress = ProgressLine(sys.stderr)
     try:
-        result = fly(cfg, progress=progress)
+        if args.in_process:
+            result = run_in_process(cfg, progress=progress)
+        else:
+            result = run_over_link(cfg, out, progress=progress, realtime=args.realtime)
     except AirframeError as exc:
         raise CliError(f"bad airframe: {exc}") from None
     except ValueError as exc:  # options the runner refuses, e.g. rates that do not divide

@@ -366,12 +366,12 @@ def test_recorder_joins_ticks_and_sets_the_time_origin_at_the_reference_change()
     assert cols["gamma_yaw"][0] == pytest.approx(0.11) and cols["tau_yaw"][0] == pytest.approx(0.21)
     assert rec.wall_seconds == pytest.approx(0.38)  # bridge receive times of the first and last kept rows
     first = Recorder(time_origin="first")
-    none = Recorder(time_origin="none", duration_s=0.1)
+    none = Recorder(time_origin="none", duration_s=1.1)  # the autopilot's own clock: up to t = 1.1 s
     for k in range(10):
         for p in _payloads(1000 + 20 * k, ref_x=0.0):
             first.add(p)
             none.add(p)
-    assert first.columns()["t"][0] == 0.0 and none.columns()["t"][0] == 1.0
+    assert first.columns()["t"][0] == 0.0 and list(none.columns()["t"]) == pytest.approx([1.0, 1.02, 1.04, 1.06, 1.08, 1.1])
     with pytest.raises(ValueError, match="the reference never changed"):
         Recorder().add(_payloads(1000, 0.0)[0]) or Recorder().columns()
 

@@ -165,6 +165,10 @@ class Commander:
         self.last_good_wall = self.clock()
 
     # --- state queries ----------------------------------------------------------------
+    def current_reference(self) -> np.ndarray:
+        """The latest tick's reference (zeros before the first)."""
+        return self._ref.copy() if self._ref is not None else np.zeros(12)
+
     def context(self, state: VehicleState) -> Context:
         return Context(state, self.detector.landed, self.settings, self.ltp)
 

@@ -18,6 +18,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.gcs.commander import Commander, TickSnapshot
 from autopilot.geodesy import LocalTangentPlane
+from autopilot.loop_stats import LoopStats
 from autopilot.state import euler_from_quaternion
 
 M = mavlink
@@ -64,6 +65,17 @@ _SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL |
 _CONTROL = (M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
             | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
             | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+
+
+LOOP_WINDOW_TICKS = 5000
+
+
+def loop_timing(stats: LoopStats) -> dict[str, float]:
+    """NAMED_VALUE_FLOAT values of the loop: p99 period error and compute time (ms) over the last
+    LOOP_WINDOW_TICKS ticks, overruns and failsafe ticks since the start."""
+    period_p99, compute_p99 = stats.recent_p99_ms(LOOP_WINDOW_TICKS)
+    return {"LOOP_P99": period_p99, "LOOP_CMP": compute_p99, "LOOP_OVR": float(stats.overruns),
+            "LOOP_FS": float(stats.failsafe_ticks)}
 
 
 def control_intervals(rate_hz: float) -> dict[int, float | None]:
