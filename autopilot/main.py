@@ -4,9 +4,11 @@ It connects to a simulator as PX4 does (`--sim tcp:127.0.0.1:4560`: TCP client, 
 until the simulator is up, HEARTBEAT first; UDP and serial too), turns what it receives
 into the controller's NED state about home (autopilot.sim_link), runs the ABSMC at a fixed
 rate (default 500 Hz) in lockstep or real time (autopilot.sim_link_loop) and answers with
-HIL_ACTUATOR_CONTROLS. Until the GCS link exists, `--demo step|circle` arms the vehicle and
-flies the paper's case from its first state on; without `--demo` it stays disarmed and
-answers zeros. Loop statistics are printed on exit and on SIGUSR1.
+HIL_ACTUATOR_CONTROLS. Ground stations fly it over the GCS link (autopilot.gcs,
+docs/GCS_LINK.md): UDP 18570 → 14550 and 14580 → 14540 as PX4 SITL, `--instance N` adds N
+to every port and makes the system id 1 + N, `--gcs` replaces the endpoints. `--demo
+step|circle` instead arms the vehicle and flies the paper's case from its first state on,
+without the GCS link. Loop statistics are printed on exit and on SIGUSR1.
 """
 from __future__ import annotations
 
@@ -19,6 +21,10 @@ from pathlib import Path
 
 from autopilot.absmc import AbsmcController
 from autopilot.airframe import AirframeError, load_airframe
+from autopilot.gcs.commander import Commander
+from autopilot.gcs.link import EndpointConfig, GcsLink, default_endpoints
+from autopilot.gcs.link import parse_endpoint as parse_gcs_endpoint
+from autopilot.gcs.telemetry import loop_timing
 from autopilot.geodesy import DEFAULT_HOME, LocalTangentPlane, parse_home
 from autopilot.references import CircleReference, StepReference, Trajectory
 from autopilot.sim_link import StateDecoder
@@ -48,7 +54,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulator connection: tcp:HOST:PORT, udp:HOST:PORT, udpin:HOST:PORT, "
                         "serial:DEVICE:BAUD (default: %(default)s)")
     p.add_argument("--demo", choices=DEMOS, default=None,
-                   help="arm and fly the paper's Case 1 (step) or Case 2 (circle) from the first state")
+                   help="arm and fly the paper's Case 1 (step) or Case 2 (circle) from the first state, "
+                        "without the GCS link")
+    p.add_argument("--gcs", action="append", default=None, metavar="udp:BIND_HOST:BIND_PORT:REMOTE_HOST:REMOTE_PORT[:HZ]",
+                   help="a GCS-link endpoint: bind here, send to the remote until someone talks, then "
+                        "answer the last talker; HZ = rate of the control streams (default 50); repeatable, "
+                        "replaces the default pair udp:127.0.0.1:18570:127.0.0.1:14550:10 and "
+                        "udp:127.0.0.1:14580:127.0.0.1:14540:50")
+    p.add_argument("--instance", type=int, default=0, metavar="N",
+                   help="add N to the four default GCS ports and use system id 1 + N (default: %(default)s)")
+    p.add_argument("--no-gcs", dest="gcs_link", action="store_false",
+                   help="no GCS link (the vehicle then stays disarmed unless --demo)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S seconds of flight (default: run until interrupted)")
     p.add_argument("--realtime", action="store_true",
@@ -106,6 +122,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         airframe = load_airframe(args.airframe)
         controller = AbsmcController(airframe, gains=args.gains, rate_hz=args.rate,
                                      adapt=args.adapt, epsilon=args.epsilon)
+        if not 0 <= args.instance <= 200:
+            raise ValueError(f"--instance must be in 0..200, got {args.instance}")
+        if args.demo and args.gcs:
+            raise ValueError("--demo flies without the GCS link: drop --gcs")
+        endpoints: list[EndpointConfig] = ([parse_gcs_endpoint(e) for e in args.gcs] if args.gcs
+                                           else default_endpoints(args.instance))
         if args.cpu is not None:
             pin_to_cpu(args.cpu)
     except (ValueError, AirframeError, OSError) as exc:
@@ -117,28 +139,40 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     warm_up(controller)
     trajectory = demo_trajectory(args.demo) if args.demo else None
-    loop = FlightLoop(airframe, controller, args.rate, trajectory, record=args.log is not None)
-    decoder = StateDecoder(LocalTangentPlane(home), airframe.n_rotors)
+    ltp = LocalTangentPlane(home)
+    commander = Commander(controller, ltp) if args.gcs_link and not args.demo else None
+    loop = FlightLoop(airframe, controller, args.rate, trajectory, record=args.log is not None,
+                      commander=commander)
+    decoder = StateDecoder(ltp, airframe.n_rotors)
+    gcs: GcsLink | None = None
     try:
+        if commander is not None:
+            gcs = GcsLink(commander, endpoints, sysid=1 + args.instance, loop_stats=lambda: loop_timing(loop.stats))
         link = open_link(endpoint)
     except OSError as exc:
-        log(f"error: cannot open {endpoint}: {exc}")
+        log(f"error: cannot open {'the GCS link' if gcs is None and commander is not None else endpoint}: {exc}")
+        if gcs is not None:
+            gcs.close()
         return 1
     port = MavlinkPort(link, AUTOPILOT_SYSID, AUTOPILOT_COMPID)
     kwargs = dict(duration_s=args.duration, log=log, connect_timeout_s=args.connect_timeout,
                   trim_streams=args.trim_streams, spin_s=args.spin_us * 1e-6)
+    if gcs is not None:
+        kwargs["between_ticks"] = gcs.poll
     runner: LinkRunner = (RealtimeRunner(loop, port, decoder, speed=args.speed, **kwargs) if args.realtime
                           else LockstepRunner(loop, port, decoder, **kwargs))
     signal.signal(signal.SIGINT, runner.stop)
     signal.signal(signal.SIGTERM, runner.stop)
     signal.signal(signal.SIGUSR1, lambda *_: log(loop.stats.summary().format()))
     mode = f"real time x{args.speed:g}" if args.realtime else "lockstep"
-    log(f"{mode}, {args.rate:g} Hz, {'demo ' + args.demo if args.demo else 'disarmed (no demo)'}, "
-        f"airframe {airframe.name}, simulator {endpoint}")
+    flying = f"demo {args.demo}" if args.demo else ("GCS link " + gcs.describe() if gcs else "disarmed (no GCS link)")
+    log(f"{mode}, {args.rate:g} Hz, {flying}, airframe {airframe.name}, simulator {endpoint}")
     try:
         runner.run()
     finally:
         port.close()
+        if gcs is not None:
+            gcs.close()
         log(loop.stats.summary().format())
         rtf = loop.real_time_factor()
         if rtf is not None:

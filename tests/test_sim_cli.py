@@ -149,10 +149,10 @@ def test_bad_airframe_is_a_clean_error(tmp_path: Path, flights, capsys, name, te
     assert flights == [] and not (tmp_path / "o").exists()
 
 
-def test_link_mode_is_not_wired_yet(tmp_path: Path, flights, capsys) -> None:
-    rc = sim_cli.main(["demo", "step", "--out", str(tmp_path / "o")])
+def test_realtime_needs_the_two_processes(tmp_path: Path, flights, capsys) -> None:
+    rc = sim_cli.main(["demo", "step", "--in-process", "--realtime", "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err
-    assert rc == 2 and "octo-sitl" in err and "--in-process" in err
+    assert rc == 2 and "--realtime" in err and "--in-process" in err
     assert flights == []
 
 
