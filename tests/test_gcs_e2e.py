@@ -27,7 +27,6 @@ from autopilot.gcs.mission import MAV_CMD_OCTO_CIRCLE
 from autopilot.references import CircleReference
 
 M = mavlink
-BIN = Path(sys.executable).parent
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -44,13 +43,15 @@ class Stack:
         self.gcs_port = free_port(socket.SOCK_DGRAM)
         self.log = tmp / "autopilot.csv"
         env = dict(os.environ, PYTHONUNBUFFERED="1")
-        self.sitl = subprocess.Popen([str(BIN / "octo-sitl"), "--listen", f"tcpin:127.0.0.1:{self.sim_port}",
-                                      "--status-interval", "1000"], stdout=subprocess.DEVNULL,
-                                     stderr=open(tmp / "sitl.err", "w"), env=env)
+        self.err_files = [open(tmp / "sitl.err", "w"), open(tmp / "autopilot.err", "w")]
+        self.sitl = subprocess.Popen([sys.executable, "-m", "sitl.server", "--listen",
+                                      f"tcpin:127.0.0.1:{self.sim_port}", "--status-interval", "1000"],
+                                     stdout=subprocess.DEVNULL, stderr=self.err_files[0], env=env)
         self.autopilot = subprocess.Popen(
-            [str(BIN / "octo-autopilot"), "--sim", f"tcp:127.0.0.1:{self.sim_port}", "--connect-timeout", "60",
-             "--gcs", f"udp:127.0.0.1:{self.gcs_port}:127.0.0.1:{client_port}:50", "--log", str(self.log)],
-            stdout=subprocess.DEVNULL, stderr=open(tmp / "autopilot.err", "w"), env=env)
+            [sys.executable, "-m", "autopilot.main", "--sim", f"tcp:127.0.0.1:{self.sim_port}",
+             "--connect-timeout", "60", "--gcs", f"udp:127.0.0.1:{self.gcs_port}:127.0.0.1:{client_port}:50",
+             "--log", str(self.log)],
+            stdout=subprocess.DEVNULL, stderr=self.err_files[1], env=env)
         self.tmp = tmp
 
     def stop(self) -> None:
@@ -63,6 +64,8 @@ class Stack:
                 except subprocess.TimeoutExpired:
                     proc.kill()
                     proc.wait(timeout=5)
+        for f in self.err_files:
+            f.close()
 
     def errors(self) -> str:
         return "\n".join((self.tmp / n).read_text()[-3000:] for n in ("autopilot.err", "sitl.err"))
@@ -189,6 +192,7 @@ def test_mavsdk_flies_the_circle_as_a_user_would(tmp_path: Path) -> None:
     from mavsdk.asyncio import Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
+    from mavsdk.asyncio.plugins.param import ParamAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
     from mavsdk.plugins.mission_raw import MissionItem
 
@@ -215,6 +219,9 @@ def test_mavsdk_flies_the_circle_as_a_user_would(tmp_path: Path) -> None:
             await until(tel.health_all_ok, 60, "healthy and armable")
             health = await tel.health()
             assert health.is_home_position_ok and health.is_global_position_ok and health.is_local_position_ok
+            param = ParamAsync(system)
+            await asyncio.wait_for(param.set_param_float("MIS_LAND_SPD", 0.8), 20)  # needs the exact echo
+            assert await asyncio.wait_for(param.get_param_float("MIS_LAND_SPD"), 20) == pytest.approx(0.8)
             items = [MissionItem(i.seq, i.frame, i.command, i.current, i.autocontinue, i.param1, i.param2,
                                  i.param3, i.param4, i.x, i.y, i.z, 0) for i in circle_items(turns=1.0)]
             await asyncio.wait_for(raw.upload_mission(items), 20)

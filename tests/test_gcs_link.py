@@ -11,6 +11,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.gcs.link import EndpointConfig, GcsLink, default_endpoints, parse_endpoint
 from autopilot.gcs.mission import MAV_CMD_OCTO_CIRCLE
+from autopilot.gcs.telemetry import loop_timing
+from autopilot.loop_stats import LoopStats
 from gcs_inprocess import InProcessVehicle
 
 M = mavlink
@@ -154,3 +156,22 @@ def test_mission_flown_through_the_link(rig) -> None:
     assert any(m.seq == 1 for m in current) and current[-1].mission_state == M.MISSION_STATE_COMPLETE
     texts = [m.text for m in client.got if m.get_type() == "STATUSTEXT"]
     assert "Mission complete" in texts and "Disarmed (landed)" in texts
+
+
+def test_loop_timing_values_over_a_window() -> None:
+    stats = LoopStats(0.002)
+    for k in range(20000):
+        late = 0.001 if k < 10000 else 0.0  # the first half ran 1 ms late every tick
+        stats.tick(k * 0.002 + late * (k % 2), 0.0001)
+    values = loop_timing(stats)
+    assert values["LOOP_P99"] == pytest.approx(0.0, abs=1e-6)  # only the last 5000 ticks count
+    assert values["LOOP_CMP"] == pytest.approx(0.1)
+    assert values["LOOP_OVR"] == 0.0 and values["LOOP_FS"] == 0.0
+
+
+@pytest.mark.parametrize("argv", [["--demo", "circle", "--gcs", "udp:127.0.0.1:0:127.0.0.1:9"],
+                                  ["--gcs", "udp:127.0.0.1:x:127.0.0.1:9"], ["--instance", "-1"]])
+def test_autopilot_refuses_bad_gcs_options(argv: list[str], capsys) -> None:
+    from autopilot.main import main
+    assert main(["--connect-timeout", "0.1", *argv]) == 2
+    assert "error" in capsys.readouterr().err

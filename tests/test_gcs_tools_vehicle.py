@@ -41,6 +41,7 @@ class FakeConfig:
     clear_result: int = mavlink.MAV_MISSION_ACCEPTED
     request_beyond: bool = False  # ask for an item past the end
     silent: bool = False  # never answer mission messages
+    ignore_commands: int = 0  # ignore the first N COMMAND_LONGs (as if lost)
     arm_result: int = mavlink.MAV_RESULT_ACCEPTED
     arm_reason: str = ""
     item_time_s: float = 0.15  # how long each mission item "flies"
@@ -54,6 +55,7 @@ class FakeAutopilot:
     def __init__(self, client_port: int, cfg: FakeConfig | None = None, sysid: int = 1) -> None:
         self.cfg = cfg or FakeConfig()
         self.rng = random.Random(self.cfg.seed)
+        self.rng_periodic = random.Random(self.cfg.seed + 1)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.peer = ("127.0.0.1", client_port)
@@ -72,6 +74,7 @@ class FakeAutopilot:
         self.flying_since: float | None = None
         self.requests_sent = 0
         self.received: list[str] = []
+        self.commands: list[object] = []
         self.error: BaseException | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -87,10 +90,15 @@ class FakeAutopilot:
         if self.error is not None:
             raise self.error
 
+    def _lost(self, msg: object) -> bool:
+        """Loss decisions for protocol messages come from their own seeded stream, so that the
+        periodic messages (whose number depends on timing) do not shift them."""
+        rng = self.rng if msg.get_type().startswith(("MISSION", "COMMAND")) else self.rng_periodic
+        return rng.random() < self.cfg.loss
+
     def send(self, msg: object) -> None:
-        if self.rng.random() < self.cfg.loss:
-            return
-        self.sock.sendto(msg.pack(self.mav), self.peer)
+        if not self._lost(msg):
+            self.sock.sendto(msg.pack(self.mav), self.peer)
 
     def _run(self) -> None:
         try:
@@ -105,8 +113,8 @@ class FakeAutopilot:
             if ready:
                 data, addr = self.sock.recvfrom(65535)
                 self.peer = addr  # answer whoever last talked
-                if self.rng.random() >= self.cfg.loss:
-                    for msg in self.mav.parse_buffer(data) or []:
+                for msg in self.mav.parse_buffer(data) or []:
+                    if not self._lost(msg):
                         self._handle(msg)
             now = time.monotonic()
             if now >= next_hb:
@@ -183,10 +191,14 @@ class FakeAutopilot:
                 self.mission = []
             self._ack(cfg.clear_result)
         elif kind == "COMMAND_LONG":
+            self.commands.append(msg)
             self._command(msg)
 
     def _command(self, msg: object) -> None:
         c = msg.command
+        if self.cfg.ignore_commands > 0:
+            self.cfg.ignore_commands -= 1
+            return
         if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             if msg.param1 == 1 and self.cfg.arm_result != mavlink.MAV_RESULT_ACCEPTED:
                 if self.cfg.arm_reason:
@@ -344,13 +356,26 @@ def test_commands_ack_and_refusals_carry_the_reason(link) -> None:
     vehicle.wait_armed(False, 2.0)
 
 
-def test_commands_are_resent_over_a_lossy_link(link) -> None:
+def test_commands_are_resent_until_acked(link) -> None:
     vehicle, start = link
-    fake = start(FakeConfig(loss=0.3, seed=3))
+    fake = start(FakeConfig(ignore_commands=3))
+    vehicle.arm()
+    confirmations = [m.confirmation for m in fake.commands]
+    assert confirmations == [0, 1, 2, 3] and fake.armed
+    fake.cfg.ignore_commands = 5  # more than the retries
+    t0 = time.monotonic()
+    with pytest.raises(vh.VehicleTimeout, match="command COMPONENT_ARM_DISARM: COMMAND_ACK did not come after 5 tries"):
+        vehicle.disarm()
+    assert time.monotonic() - t0 < 3.5
+
+
+def test_commands_over_a_link_dropping_10_percent(link) -> None:
+    vehicle, start = link
+    fake = start(FakeConfig(loss=0.10, seed=5))
     for _ in range(5):
         vehicle.arm()
         vehicle.disarm()
-    assert fake.received.count("COMMAND_LONG") >= 10
+    assert not fake.armed
 
 
 def test_wait_heartbeat_is_bounded_and_ignores_ground_stations() -> None:

@@ -490,23 +490,28 @@ def test_octo_gcs_watch_console_shows_each_vehicle(net: Net, bridged: Bridged, c
 
 def test_octo_gcs_record_and_plot(net: Net, bridged: Bridged, tmp_path: Path, capsys) -> None:
     out_dir = tmp_path / "rec"
-    codes: list[int] = []
-    thread = threading.Thread(target=lambda: codes.append(gcs_cli.main(
-        ["record", "--out", str(out_dir), "--duration", "0.5", "--timeout", "20", "--case", "step",
-         "--profile", "ideal", *_zenoh_args(net)])))
-    thread.start()
-    try:
-        wait_until(lambda: len(net.hub.info.peers_zid()) == 1, "the recorder to join")
-        net.wait_matching("octo/1/telemetry/position")
-        src = Source(bridged.port)
-        announce(src, bridged)
-        for k in range(60):
-            src.send(heartbeat(), *tick(1000 + 20 * k, ref_x=0.0 if k < 5 else 1.0))
-            time.sleep(0.002)
-        src.close()
-    finally:
-        thread.join(timeout=20)
-    assert codes == [0]
+    failures: list[BaseException] = []
+
+    def feed() -> None:  # the flight, once the recorder listens
+        try:
+            wait_until(lambda: len(net.hub.info.peers_zid()) == 1, "the recorder to join")
+            net.wait_matching("octo/1/telemetry/position")
+            src = Source(bridged.port)
+            announce(src, bridged)
+            for k in range(60):
+                src.send(heartbeat(), *tick(1000 + 20 * k, ref_x=0.0 if k < 5 else 1.0))
+                time.sleep(0.002)
+            src.close()
+        except BaseException as exc:
+            failures.append(exc)
+    feeder = threading.Thread(target=feed)
+    feeder.start()
+    # The recording session runs in the main thread: zenoh-python 1.10 sometimes stops calling
+    # the subscriber callbacks of a session opened in another thread (seen in this suite).
+    code = gcs_cli.main(["record", "--out", str(out_dir), "--duration", "0.5", "--timeout", "20", "--case", "step",
+                         "--profile", "ideal", *_zenoh_args(net)])
+    feeder.join(timeout=20)
+    assert not failures and code == 0
     cols = read_csv(out_dir / "timeseries.csv")
     assert cols["t"][0] == 0.0 and cols["t"][-1] == pytest.approx(0.5) and cols["x_ref"][0] == 1.0
     metrics = json.loads((out_dir / "metrics.json").read_text())
