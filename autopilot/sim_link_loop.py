@@ -338,6 +338,7 @@ class LinkRunner:
                     return False
                 if link.connect(timeout_s=slice_s):
                     break
+                self.between_ticks()  # the GCS link stays alive (heartbeat, parameters) meanwhile
             if not link.connected:
                 return False
         if link.generation != self._generation:

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -365,7 +365,7 @@ class Program:
     phases: list[Phase]
     index: int = 0
     started: bool = False
-    done: bool = field(default=False)
+    done: bool = False
 
     @property
     def phase(self) -> Phase | None:
