@@ -102,7 +102,67 @@ def build_parser() -> argparse.ArgumentParser:
                            "autopilot/airframes/coax_octo_paper.toml)")
     demo.add_argument("--no-figures", dest="figures", action="store_false",
                       help="skip the PNG figures (default: draw them)")
+    _add_up_parser(sub)
     return parser
+
+
+def _add_plant_and_controller_options(p: argparse.ArgumentParser) -> None:
+    """Options shared by `up` and `hil`: which vehicle and controller run."""
+    p.add_argument("--airframe", metavar="PATH", default=None,
+                   help="airframe TOML file (default: the packaged paper airframe)")
+    p.add_argument("--profile", choices=("ideal", "realistic"), default="ideal",
+                   help="plant model (default: %(default)s)")
+    p.add_argument("--seed", metavar="N", type=_non_negative_int, default=0,
+                   help="random seed of the realistic profile's noise (default: %(default)s)")
+    p.add_argument("--mass-scale", metavar="F", type=_positive_float, default=1.0,
+                   help="plant mass times F, unknown to the controller (default: %(default)s)")
+    p.add_argument("--gains", choices=("default", "paper"), default="default",
+                   help="gain preset (default: %(default)s)")
+    p.add_argument("--no-adapt", dest="adapt", action="store_false",
+                   help="fix gamma at its nominal value (default: adaptation on)")
+    p.add_argument("--epsilon", metavar="EPS", type=_non_negative_float, default=None,
+                   help="boundary layer of sat(s/eps); 0 gives sgn (default: the gain preset's)")
+
+
+def _add_up_parser(sub: Any) -> None:
+    up = sub.add_parser(
+        "up", help="start a whole stack (octo-sitl, octo-autopilot, zenoh bridge) until Ctrl-C",
+        description="Start octo-sitl, octo-autopilot and the zenoh telemetry bridge as separate "
+                    "processes, print where to connect, and stay up until Ctrl-C, which stops them all.")
+    _add_plant_and_controller_options(up)
+    up.add_argument("--realtime", action="store_true",
+                    help="pace the simulation by the wall clock (default: lockstep, as fast as the "
+                         "two processes go; timeouts towards ground stations count wall time either way)")
+    up.add_argument("--speed", metavar="F", type=_positive_float, default=1.0,
+                    help="with --realtime: run F times faster than real time (default: %(default)s)")
+    up.add_argument("--instance", metavar="N", type=_non_negative_int, default=0,
+                    help="offset every port by N and use system id 1 + N, for several vehicles "
+                         "(default: %(default)s)")
+    up.add_argument("--no-bridge", dest="bridge", action="store_false",
+                    help="no zenoh telemetry bridge (default: start it)")
+    up.add_argument("--zenoh-connect", metavar="ENDPOINT", action="append", default=[],
+                    help="also join this zenoh router or peer, e.g. tcp/192.168.1.10:7447; "
+                         "repeatable (default: none, peer-to-peer only)")
+
+
+def up(args: argparse.Namespace) -> int:
+    """`octo-sim up`."""
+    from gcs_tools.sim_up import PortsBusy, run_up
+    from gcs_tools.stack import StackConfig, StackPorts
+
+    try:
+        load_airframe(args.airframe)
+    except AirframeError as exc:
+        raise CliError(f"bad airframe: {exc}") from None
+    cfg = StackConfig(ports=StackPorts.for_instance(args.instance), instance=args.instance,
+                      airframe=args.airframe, profile=args.profile, seed=args.seed,
+                      mass_scale=args.mass_scale, gains=args.gains, adapt=args.adapt,
+                      epsilon=args.epsilon, realtime=args.realtime, speed=args.speed,
+                      bridge=args.bridge, zenoh_connect=list(args.zenoh_connect))
+    try:
+        return run_up(cfg)
+    except PortsBusy as exc:
+        raise CliError(str(exc)) from None
 
 
 def make_config(args: argparse.Namespace) -> Any:
@@ -250,7 +310,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of octo-sim; returns the process exit code."""
     args = build_parser().parse_args(argv)
     try:
-        return demo(args)
+        return up(args) if args.command == "up" else demo(args)
     except CliError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
