@@ -70,8 +70,14 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
 
 
 def port_free(port: int, host: str = "127.0.0.1", kind: int = socket.SOCK_STREAM) -> bool:
-    """True when nothing is bound to host:port (TCP or UDP)."""
+    """True when nothing is bound to host:port (TCP or UDP).
+
+    TCP binds with SO_REUSEADDR, as servers do: a connection left in TIME_WAIT does not keep
+    a server from binding, a socket that listens does.
+    """
     with socket.socket(socket.AF_INET, kind) as s:
+        if kind == socket.SOCK_STREAM:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind((host, port))
             return True
