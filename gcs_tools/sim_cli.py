@@ -103,7 +103,65 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--no-figures", dest="figures", action="store_false",
                       help="skip the PNG figures (default: draw them)")
     _add_up_parser(sub)
+    _add_hil_parser(sub)
     return parser
+
+
+def _add_hil_parser(sub: Any) -> None:
+    hil = sub.add_parser(
+        "hil", help="hardware-in-the-loop rehearsal: the simulator link over a serial line, in real time",
+        description="Fly a case in real time with the simulator link over a serial line: a virtual "
+                    "cable (two ptys with the baud rate's byte-rate limit, latency, jitter and loss) "
+                    "by default, or the plant alone on a real port with --sitl-serial. Checks the "
+                    "link budget first and refuses rates the line cannot carry.")
+    hil.add_argument("case", choices=CASES, nargs="?", default="circle",
+                     help="the paper case to fly (default: %(default)s)")
+    hil.add_argument("--baud", metavar="BAUD", type=int, default=921600,
+                     help="line rate, 8N1 (default: %(default)s)")
+    hil.add_argument("--latency-ms", metavar="MS", type=_non_negative_float, default=2.0,
+                     help="one-way latency of the emulated line (default: %(default)s)")
+    hil.add_argument("--jitter-ms", metavar="MS", type=_non_negative_float, default=1.0,
+                     help="extra delay, uniform in [0, MS], per frame (default: %(default)s)")
+    hil.add_argument("--loss", metavar="P", type=_non_negative_float, default=0.01,
+                     help="probability that a MAVLink frame is lost on the line (default: %(default)s)")
+    hil.add_argument("--sensor-rate", metavar="HZ", type=_positive_float, default=None,
+                     help="state messages per second (default: the fastest the line carries)")
+    hil.add_argument("--duration", metavar="S", type=_positive_float, default=None,
+                     help="flight time (default: 20 for step, 40 for circle)")
+    hil.add_argument("--profile", choices=("ideal", "realistic"), default="ideal",
+                     help="plant model (default: %(default)s)")
+    hil.add_argument("--seed", metavar="N", type=_non_negative_int, default=0,
+                     help="seed of the line's losses and jitter and of the plant's noise (default: %(default)s)")
+    hil.add_argument("--sitl-serial", metavar="DEVICE:BAUD", default=None,
+                     help="real hardware: run only octo-sitl on this serial port (the flight computer "
+                          "runs octo-autopilot --sim serial:DEVICE:BAUD --realtime) (default: the "
+                          "virtual cable, both ends here)")
+    hil.add_argument("--out", metavar="DIR", default=None,
+                     help="output directory (default: runs/<YYYYmmdd-HHMMSS>-hil-<case>/)")
+
+
+def hil(args: argparse.Namespace) -> int:
+    """`octo-sim hil`."""
+    import json
+
+    from gcs_tools.launcher import ChildFailed
+    from gcs_tools.sim_hil import BudgetRefused, HilConfig, run_hil, run_sitl_on_device
+
+    cfg = HilConfig(case=args.case, duration=args.duration, baud=args.baud, latency_s=args.latency_ms / 1e3,
+                    jitter_s=args.jitter_ms / 1e3, loss=args.loss, seed=args.seed,
+                    sensor_rate_hz=args.sensor_rate, profile=args.profile, sitl_serial=args.sitl_serial)
+    out = Path(args.out) if args.out else Path("runs") / f"{datetime.now():%Y%m%d-%H%M%S}-hil-{args.case}"
+    try:
+        if args.sitl_serial:
+            return run_sitl_on_device(cfg)
+        report = run_hil(cfg, out)
+    except BudgetRefused as exc:
+        raise CliError(str(exc)) from None
+    except (ChildFailed, ValueError) as exc:
+        raise CliError(str(exc)) from None
+    (out / "hil_report.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
+    print(f"wrote {out / 'timeseries.csv'}, {out / 'hil_report.json'}")
+    return 0 if report["meets_target"] else 1
 
 
 def _add_plant_and_controller_options(p: argparse.ArgumentParser) -> None:
@@ -310,7 +368,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of octo-sim; returns the process exit code."""
     args = build_parser().parse_args(argv)
     try:
-        return up(args) if args.command == "up" else demo(args)
+        return {"up": up, "hil": hil}.get(args.command, demo)(args)
     except CliError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
