@@ -1,9 +1,12 @@
 """`octo-sim`: fly one of the paper's cases and write timeseries.csv, metrics.json and figures.
 
 `octo-sim demo step|circle --in-process` flies the plant and the ABSMC in this process
-(gcs_tools.inprocess). Without --in-process the case is flown over the simulator MAVLink
-link by separate octo-sitl and octo-autopilot processes (gcs_tools.over_link), in lockstep
-or, with --realtime, on the wall clock. Either way the artefacts
+(gcs_tools.inprocess). By default it runs through the whole stack (gcs_tools.through_stack):
+octo-sitl, octo-autopilot and the zenoh bridge as processes, the paper's mission uploaded,
+flown and landed by `octo-gcs fly`, the telemetry recorded from zenoh. With --sim-link-only
+only octo-sitl and octo-autopilot run, joined by the simulator link, the autopilot flying
+the case's reference itself (gcs_tools.over_link). Lockstep, or the wall clock with
+--realtime. Whatever the mode, the artefacts
 are made the same way: metrics and figures from the written CSV file, so that metrics.json
 can be recomputed from timeseries.csv alone.
 """
@@ -28,6 +31,7 @@ PROG = "octo-sim"
 CASES = ("step", "circle")
 DEFAULT_DURATION_S = {"step": 20.0, "circle": 40.0}
 PROGRESS_INTERVAL_S = 0.2
+LOG_PROGRESS_INTERVAL_S = 5.0
 
 Progress = Callable[[float, float], None]
 
@@ -70,10 +74,13 @@ def build_parser() -> argparse.ArgumentParser:
                     "metrics.json and figures into --out.")
     demo.add_argument("case", choices=CASES, help="step: Case 1, circle: Case 2")
     demo.add_argument("--in-process", action="store_true",
-                      help="fly plant and controller in this process (default: off, i.e. as two "
-                           "processes, octo-sitl and octo-autopilot, over the MAVLink simulator link)")
+                      help="fly plant and controller in this process, no MAVLink (default: off: the "
+                           "whole stack, the mission flown by the GCS script, telemetry from zenoh)")
+    demo.add_argument("--sim-link-only", action="store_true",
+                      help="only octo-sitl and octo-autopilot over the simulator link, the autopilot "
+                           "flying the case itself, no GCS link (default: off)")
     demo.add_argument("--realtime", action="store_true",
-                      help="over the link: pace both processes by the wall clock instead of lockstep "
+                      help="with the processes: pace them by the wall clock instead of lockstep "
                            "(default: lockstep)")
     demo.add_argument("--out", metavar="DIR", default=None,
                       help="output directory (default: runs/<YYYYmmdd-HHMMSS>-<case>/)")
@@ -243,6 +250,17 @@ def run_in_process(cfg: Any, progress: Progress | None = None) -> Any:
     return fly(cfg, progress=progress)
 
 
+def run_through_stack(cfg: Any, out: Path, progress: Progress | None = None, realtime: bool = False) -> Any:
+    """Fly the case as a mission through the whole stack (gcs_tools.through_stack)."""
+    from gcs_tools.launcher import ChildFailed
+    from gcs_tools.through_stack import run_through_stack as fly
+
+    try:
+        return fly(cfg, out, progress=progress, realtime=realtime)
+    except ChildFailed as exc:
+        raise CliError(str(exc)) from None
+
+
 def run_over_link(cfg: Any, out: Path, progress: Progress | None = None, realtime: bool = False) -> Any:
     """Fly the case through separate octo-sitl and octo-autopilot processes (gcs_tools.over_link)."""
     from gcs_tools.launcher import ChildFailed
@@ -255,29 +273,33 @@ def run_over_link(cfg: Any, out: Path, progress: Progress | None = None, realtim
 
 
 class ProgressLine:
-    """`\\r`-updated progress on a terminal, at most every PROGRESS_INTERVAL_S; silent otherwise."""
+    """`\\r`-updated progress on a terminal, at most every PROGRESS_INTERVAL_S; in a log, one
+    plain line every LOG_PROGRESS_INTERVAL_S (a long flight shows it is alive either way)."""
 
     def __init__(self, stream: TextIO) -> None:
         self.stream = stream
-        self.enabled = stream.isatty()
+        self.tty = stream.isatty()
+        self.enabled = True
         self.start = time.perf_counter()
         self.last = -math.inf
         self.shown = False
 
     def __call__(self, sim_s: float, total_s: float) -> None:
         now = time.perf_counter()
-        if not self.enabled or now - self.last < PROGRESS_INTERVAL_S:
+        interval = PROGRESS_INTERVAL_S if self.tty else LOG_PROGRESS_INTERVAL_S
+        if not self.enabled or now - self.last < interval:
             return
         self.last = now
         wall = now - self.start
         rtf = f"{sim_s / wall:6.1f}x" if wall > 0 else "   -"
         pct = 100.0 * sim_s / total_s if total_s > 0 else 0.0
-        self.stream.write(f"\r  sim {sim_s:7.2f} / {total_s:.1f} s  {pct:5.1f} %  wall {wall:6.2f} s  {rtf}")
+        line = f"  sim {sim_s:7.2f} / {total_s:.1f} s  {pct:5.1f} %  wall {wall:6.2f} s  {rtf}"
+        self.stream.write(f"\r{line}" if self.tty else f"{line}\n")
         self.stream.flush()
         self.shown = True
 
     def close(self) -> None:
-        if self.shown:
+        if self.shown and self.tty:
             self.stream.write("\n")
             self.stream.flush()
 
@@ -331,17 +353,22 @@ def demo(args: argparse.Namespace) -> int:
         raise CliError(f"cannot create output directory {out}: {exc.strerror}") from None
 
     if args.in_process and args.realtime:
-        raise CliError("--realtime needs the two processes: drop --in-process")
-    mode = "in-process" if args.in_process else ("over MAVLink, real time" if args.realtime
-                                                  else "over MAVLink, lockstep")
+        raise CliError("--realtime needs the processes: drop --in-process")
+    if args.in_process and args.sim_link_only:
+        raise CliError("--in-process and --sim-link-only exclude each other")
+    clock = "real time" if args.realtime else "lockstep"
+    mode = ("in-process" if args.in_process else
+            f"simulator link only, {clock}" if args.sim_link_only else f"whole stack, {clock}")
     print(f"{PROG}: flying {args.case} ({cfg.duration:g} s, {mode}, profile {args.profile}, "
           f"gains {args.gains}, airframe {airframe.name}) -> {out}", file=sys.stderr)
     progress = ProgressLine(sys.stderr)
     try:
         if args.in_process:
             result = run_in_process(cfg, progress=progress)
-        else:
+        elif args.sim_link_only:
             result = run_over_link(cfg, out, progress=progress, realtime=args.realtime)
+        else:
+            result = run_through_stack(cfg, out, progress=progress, realtime=args.realtime)
     except AirframeError as exc:
         raise CliError(f"bad airframe: {exc}") from None
     except ValueError as exc:  # options the runner refuses, e.g. rates that do not divide

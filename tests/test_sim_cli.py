@@ -173,7 +173,7 @@ class FakeTty(io.StringIO):
         return self.tty
 
 
-def test_progress_line_is_throttled_and_silent_off_a_terminal() -> None:
+def test_progress_line_is_throttled_and_plain_off_a_terminal() -> None:
     tty = FakeTty(True)
     line = sim_cli.ProgressLine(tty)
     for k in range(1000):
@@ -182,9 +182,11 @@ def test_progress_line_is_throttled_and_silent_off_a_terminal() -> None:
     assert tty.getvalue().count("\r") == 1 and tty.getvalue().endswith("\n")
     pipe = FakeTty(False)
     line = sim_cli.ProgressLine(pipe)
-    line(1.0, 10.0)
+    for k in range(1000):
+        line(k * 0.01, 10.0)
     line.close()
-    assert pipe.getvalue() == ""
+    text = pipe.getvalue()
+    assert "\r" not in text and text.count("\n") == 1 and "sim    0.00 / 10.0 s" in text
 
 
 def test_options_the_runner_refuses_are_a_clean_error(tmp_path: Path, flights, capsys, monkeypatch) -> None:

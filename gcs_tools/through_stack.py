@@ -1,0 +1,115 @@
+"""`octo-sim demo` through the whole stack, as a user would fly it.
+
+`up` (octo-sitl, octo-autopilot, zenoh bridge, on ports picked free), then the GCS script
+(`octo-gcs fly`) uploads the paper's mission over MAVLink, arms, flies it, lands and
+disarms, while `octo-gcs record` records the telemetry from zenoh into the flight-core
+time series. The artefacts are made from that recording. The autopilot's own 500 Hz time
+series (`autopilot.csv`) and the plant's truth (`plant.csv`) are kept next to it.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from autopilot.airframe import load_airframe
+from gcs_tools.inprocess import RunConfig, RunResult
+from gcs_tools.launcher import ChildFailed, ChildSpec, Stack
+from gcs_tools.over_link import STATUS_TIME
+from gcs_tools.runs.timeseries import read_csv
+from gcs_tools.stack import StackConfig, StackPorts, specs, zenoh_options
+
+CIRCLE_PERIOD_S = 10.0
+FLY_BOUND_S = 120.0  # wall seconds beyond the flight's own duration
+
+
+def mission_args(cfg: RunConfig) -> list[str]:
+    """The paper mission for the case, lasting the run's duration."""
+    duration = cfg.resolved_duration()
+    if cfg.case == "circle":
+        return ["circle", "--turns", repr(duration / CIRCLE_PERIOD_S)]
+    return ["step", "--hold", repr(duration)]
+
+
+def run_through_stack(cfg: RunConfig, out_dir: Path, progress: Callable[[float, float], None] | None = None,
+                      realtime: bool = False) -> RunResult:
+    """Fly `cfg.case` as a mission through the whole stack; timeseries.csv comes from zenoh."""
+    airframe = load_airframe(cfg.airframe_path)
+    duration = cfg.resolved_duration()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for stale in ("timeseries.csv", "metrics.json", "autopilot.csv", "plant.csv"):
+        (out_dir / stale).unlink(missing_ok=True)
+    stack_cfg = StackConfig(
+        ports=StackPorts.free(), instance=0, airframe=cfg.airframe_path, profile=cfg.profile, seed=cfg.seed,
+        mass_scale=cfg.mass_scale, gains=cfg.gains, adapt=cfg.adapt, epsilon=cfg.epsilon, realtime=realtime,
+        zenoh_multicast=False, autopilot_log=str(out_dir / "autopilot.csv"), plant_log=str(out_dir / "plant.csv"),
+        cpu=None)
+    gcs = [sys.executable, "-m", "gcs_tools.gcs_cli"]
+    common_zenoh = zenoh_options(stack_cfg)
+    recorder = ChildSpec("octo-gcs record", [
+        *gcs, "record", "--out", str(out_dir), "--case", cfg.case, "--profile", cfg.profile,
+        "--duration", repr(duration), "--timeout", repr(duration * 20 + FLY_BOUND_S), *common_zenoh,
+        *(["--airframe", cfg.airframe_path] if cfg.airframe_path else [])])
+
+    # Progress: the plant's simulated time (its status lines) since the mission started.
+    clock = {"sim": 0.0, "start": None}
+
+    def on_sitl_line(line: str) -> None:
+        m = STATUS_TIME.search(line)
+        if m:
+            clock["sim"] = float(m.group(1))
+            if progress is not None and clock["start"] is not None:
+                progress(max(0.0, min(clock["sim"] - clock["start"], duration)), duration)
+
+    def on_fly_line(line: str) -> None:
+        if clock["start"] is None and "start" in line.lower():
+            clock["start"] = clock["sim"]
+
+    fly = ChildSpec("octo-gcs fly", [
+        *gcs, "fly", *mission_args(cfg), "--connect", f"udpin:127.0.0.1:{stack_cfg.ports.api_remote}",
+        "--timeout", repr(duration * 20 + FLY_BOUND_S)], on_line=on_fly_line)
+    bound = duration * 20 + FLY_BOUND_S + 60.0
+    stack = Stack(echo=None)
+    try:
+        children = specs(stack_cfg)
+        children[0].argv = [*children[0].argv, "--status-interval", "1"]
+        children[0].on_line = on_sitl_line
+        for spec in children:
+            stack.start(spec)
+        rec = stack.start(recorder)
+        time.sleep(1.0)  # the recorder's zenoh session meets the bridge
+        wall0 = time.perf_counter()
+        pilot = stack.start(fly)
+        deadline = time.monotonic() + bound
+        while pilot.alive():
+            time.sleep(0.2)
+            for child in stack.children:
+                # the recorder stops by itself at the end of the recorded span: that is fine
+                if child is not pilot and not child.alive() and not (child is rec and child.proc.returncode == 0):
+                    raise stack.failure(child, "exited during the flight")
+            if time.monotonic() > deadline:
+                raise ChildFailed(f"octo-gcs fly did not finish within {bound:.0f} s; its last lines:\n"
+                                  + "\n".join(f"    {x}" for x in pilot.tail))
+        wall = time.perf_counter() - wall0
+        if pilot.proc.returncode != 0:
+            raise stack.failure(pilot, "did not complete the mission")
+        rec_deadline = time.monotonic() + 30.0
+        while rec.alive() and time.monotonic() < rec_deadline:
+            time.sleep(0.1)
+        if rec.alive():
+            raise stack.failure(rec, "did not stop at the end of the recorded flight")
+        if rec.proc.returncode != 0:
+            raise stack.failure(rec, "failed")
+    finally:
+        stack.stop()
+    ts = out_dir / "timeseries.csv"
+    if not ts.exists():
+        raise ChildFailed(f"octo-gcs record wrote no {ts}")
+    columns = read_csv(ts)
+    sim = float(columns["t"][-1] - columns["t"][0]) if len(columns["t"]) > 1 else 0.0
+    if progress is not None:
+        progress(duration, duration)
+    return RunResult(config=cfg, columns=columns, sim_seconds=sim if math.isfinite(sim) else duration,
+                     wall_seconds=wall, airframe=airframe)
