@@ -454,6 +454,8 @@ class FlyProgress:
 
 
 CASES = ("step", "circle")
+LANDING_COMMANDS = (ms.MAV_CMD_NAV_LAND, 20)  # NAV_LAND, NAV_RETURN_TO_LAUNCH
+LANDED_ON_GROUND = 1  # MAV_LANDED_STATE_ON_GROUND
 BUILDER_OPTIONS = ("north", "east", "hold_s", "radius", "period", "turns", "centre_north", "centre_east",
                    "altitude", "yaw_deg")
 
@@ -502,6 +504,9 @@ def cmd_fly(args: argparse.Namespace) -> int:
         try:
             vehicle.follow_mission(len(items), max(0.0, deadline - time.monotonic()), progress.event)
             progress.event(ProgressEvent("complete", "mission complete; waiting for the landing"))
+            if items[-1].command not in LANDING_COMMANDS and vehicle.state.landed_state != LANDED_ON_GROUND:
+                vehicle.land()  # a mission that ends in the air: bring the vehicle down
+                progress.event(ProgressEvent("land", "commanded NAV_LAND (the mission ends in the air)"))
             vehicle.wait_landed(max(1.0, deadline - time.monotonic()))
             if vehicle.state.armed:
                 vehicle.disarm()

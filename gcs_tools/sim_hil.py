@@ -46,6 +46,7 @@ class HilConfig:
     control_rate_hz: float = 500.0
     profile: str = "ideal"
     gains: str = "default"
+    max_lag_ms: float = 5.0
     sitl_serial: str | None = None  # DEVICE:BAUD of a real port: run the plant only
 
     def resolved_duration(self) -> float:
@@ -96,14 +97,15 @@ def run_hil(cfg: HilConfig, out_dir: Path, out: TextIO = sys.stderr) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     ts_path = out_dir / "timeseries.csv"
     ts_path.unlink(missing_ok=True)
-    model = LineModel(baud=cfg.baud, latency_s=cfg.latency_s, jitter_s=cfg.jitter_s, loss=cfg.loss, seed=cfg.seed)
+    model = LineModel(baud=cfg.baud, latency_s=cfg.latency_s, jitter_s=cfg.jitter_s, loss=cfg.loss, seed=cfg.seed,
+                      buffer_bytes=4096)
     with SerialLineEmulator(model) as line, Stack(echo=out) as stack:
         out.write(f"serial line: {line.end_a} (octo-sitl) <-> {line.end_b} (octo-autopilot), {cfg.baud} baud, "
                   f"latency {cfg.latency_s * 1e3:g} ms, jitter {cfg.jitter_s * 1e3:g} ms, loss {cfg.loss:.1%}\n")
         stack.start(ChildSpec("octo-sitl", [
             *_module("sitl.server"), "--listen", f"serial:{line.end_a}:{cfg.baud}", "--realtime",
             "--sensor-rate", repr(sensor_rate), "--rate", repr(PHYSICS_RATE_HZ), "--profile", cfg.profile,
-            "--seed", str(cfg.seed), "--status-interval", "5"]))
+            "--seed", str(cfg.seed), "--status-interval", "5", "--max-lag-ms", repr(cfg.max_lag_ms)]))
         time.sleep(0.5)
         ap = stack.start(ChildSpec("octo-autopilot", [
             *_module("autopilot.main"), "--sim", f"serial:{line.end_b}:{cfg.baud}", "--realtime",
@@ -129,7 +131,7 @@ def run_hil(cfg: HilConfig, out_dir: Path, out: TextIO = sys.stderr) -> dict:
         "baud": cfg.baud, "latency_s": cfg.latency_s, "jitter_s": cfg.jitter_s, "loss": cfg.loss,
         "sensor_rate_hz": sensor_rate, "control_rate_hz": cfg.control_rate_hz,
         "budget_utilisation": [budget.utilisation(d) for d in budget.directions],
-        "line": {name: vars(d.stats) | {"mean_delay_s": d.stats.mean_delay_s}
+        "line": {name: d.stats.as_dict()
                  for name, d in (("plant_to_autopilot", line.a_to_b), ("autopilot_to_plant", line.b_to_a))},
         "loop": loop_line.split("loop:", 1)[-1].strip(),
         "rms_position_error_m": rms, "rms_target_m": target,

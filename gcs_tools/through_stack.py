@@ -78,6 +78,14 @@ def run_through_stack(cfg: RunConfig, out_dir: Path, progress: Callable[[float, 
         children[0].on_line = on_sitl_line
         for spec in children:
             stack.start(spec)
+        # the autopilot flies only once it has state: wait (bounded) until it has a simulator
+        autopilot = stack.children[1]
+        ready_deadline = time.monotonic() + 60.0
+        while not any("connected to" in line for line in autopilot.tail):
+            stack.check()
+            if time.monotonic() > ready_deadline:
+                raise stack.failure(autopilot, "did not connect to octo-sitl within 60 s")
+            time.sleep(0.05)
         rec = stack.start(recorder)
         time.sleep(1.0)  # the recorder's zenoh session meets the bridge
         wall0 = time.perf_counter()

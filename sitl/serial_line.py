@@ -8,9 +8,17 @@ UARTs; between the two masters the emulator carries the bytes as the real line w
   frame takes len / rate seconds to cross and frames queue behind one another;
 - latency plus uniform jitter in [0, jitter] per frame, never reordering (a wire is FIFO);
 - loss: each MAVLink frame is lost with probability `loss` (a corrupted frame fails its
-  CRC at the receiver, so it is as good as lost); bytes between frames pass unchanged.
+  CRC at the receiver, so it is as good as lost); bytes between frames pass unchanged;
+- optionally a finite transmit buffer (`buffer_bytes`; `octo-sim hil` uses 4096, the Linux
+  serial core's UART_XMIT_SIZE): a frame that does not fit behind the bytes still waiting for
+  the wire is dropped (counted as overflow), as a writer to a full non-blocking port loses
+  it, instead of queueing for ever. None (the default) queues without limit.
 
-Randomness comes from an explicit seed. Statistics are kept per direction.
+Randomness comes from an explicit seed. Statistics are kept per direction: frames, losses,
+overflows, the delay of each delivered frame from the moment the emulator took it in (line
+time: queueing behind earlier frames, serialisation, latency, jitter) and how late the
+emulator itself delivered it (time its thread was not running: a stalled machine), so that a
+rehearsal tells the line's delays from the host's.
 """
 from __future__ import annotations
 
@@ -36,6 +44,7 @@ class LineModel:
     jitter_s: float = 0.001
     loss: float = 0.01
     seed: int = 0
+    buffer_bytes: int | None = None
 
     def __post_init__(self) -> None:
         if self.baud <= 0:
@@ -44,6 +53,8 @@ class LineModel:
             raise ValueError("latency and jitter must not be negative")
         if not 0.0 <= self.loss < 1.0:
             raise ValueError(f"loss must be in [0, 1), got {self.loss}")
+        if self.buffer_bytes is not None and self.buffer_bytes <= 0:
+            raise ValueError(f"buffer_bytes must be positive, got {self.buffer_bytes}")
 
     @property
     def bytes_per_s(self) -> float:
@@ -86,16 +97,41 @@ class FrameSplitter:
 @dataclass
 class DirectionStats:
     frames: int = 0
-    frames_lost: int = 0
+    frames_lost: int = 0  # to line noise (`loss`)
+    frames_overflow: int = 0  # did not fit the transmit buffer
     bytes_in: int = 0
     bytes_out: int = 0
     max_delay_s: float = 0.0
     delay_sum_s: float = 0.0
+    max_late_s: float = 0.0
+    late_sum_s: float = 0.0
+    delays_s: list = field(default_factory=list, repr=False)  # per delivered frame
+
+    @property
+    def delivered(self) -> int:
+        return self.frames - self.frames_lost - self.frames_overflow
 
     @property
     def mean_delay_s(self) -> float:
-        delivered = self.frames - self.frames_lost
-        return self.delay_sum_s / delivered if delivered else 0.0
+        return self.delay_sum_s / self.delivered if self.delivered else 0.0
+
+    @property
+    def mean_late_s(self) -> float:
+        return self.late_sum_s / self.delivered if self.delivered else 0.0
+
+    def delay_percentile_s(self, q: float) -> float:
+        if not self.delays_s:
+            return 0.0
+        d = sorted(self.delays_s)
+        return d[min(len(d) - 1, int(round(q / 100.0 * (len(d) - 1))))]
+
+    def as_dict(self) -> dict:
+        """Counts and delays (seconds), for a report."""
+        return {"frames": self.frames, "frames_lost": self.frames_lost, "frames_overflow": self.frames_overflow,
+                "bytes_in": self.bytes_in, "bytes_out": self.bytes_out,
+                "delay_mean_s": self.mean_delay_s, "delay_p50_s": self.delay_percentile_s(50),
+                "delay_p99_s": self.delay_percentile_s(99), "delay_max_s": self.max_delay_s,
+                "emulator_late_mean_s": self.mean_late_s, "emulator_late_max_s": self.max_late_s}
 
 
 @dataclass
@@ -116,6 +152,10 @@ class _Direction:
             is_frame = chunk[0] in (MAVLINK1_MAGIC, MAVLINK2_MAGIC)
             if is_frame:
                 self.stats.frames += 1
+            waiting = max(0.0, self.line_free_at - now) * self.model.bytes_per_s  # bytes not yet on the wire
+            if is_frame and self.model.buffer_bytes is not None and waiting + len(chunk) > self.model.buffer_bytes:
+                self.stats.frames_overflow += 1
+                continue
             start = max(now, self.line_free_at)
             self.line_free_at = start + len(chunk) / self.model.bytes_per_s
             if is_frame and self.rng.random() < self.model.loss:
@@ -128,12 +168,16 @@ class _Direction:
 
     def due(self, now: float) -> bytes:
         out = bytearray()
+        st = self.stats
         while self.queue and self.queue[0][0] <= now:
             arrive, sent, chunk = self.queue.popleft()
             out += chunk
-            delay = now - sent
-            self.stats.max_delay_s = max(self.stats.max_delay_s, delay)
-            self.stats.delay_sum_s += delay
+            delay, late = now - sent, now - arrive
+            st.max_delay_s = max(st.max_delay_s, delay)
+            st.delay_sum_s += delay
+            st.max_late_s = max(st.max_late_s, late)
+            st.late_sum_s += late
+            st.delays_s.append(delay)
         self.stats.bytes_out += len(out)
         return bytes(out)
 

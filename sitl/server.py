@@ -27,11 +27,17 @@ last good command, so a broken autopilot cannot stall the plant and NaN never re
 Real time (`--realtime [--speed F]`): physics steps are paced by the monotonic clock
 (F times real time), each with the latest valid command; state goes out every sensor step.
 Simulated time starts with the first autopilot; when the autopilot goes away the motors stop
-(an ESC losing its signal) and the vehicle falls, as hardware would.
+(an ESC losing its signal) and the vehicle falls, as hardware would. A plant that falls
+behind the clock by at most `--max-lag-ms` (a late wake-up) catches up, stepping back to
+back; one further behind was not running at all (its machine stalled), and simulated time
+slips by the gap instead, as Gazebo's does when it cannot keep up: the simulated world stands
+still while its simulator does, rather than flying that long on a command nobody could
+update and then sending the states of the gap in a burst that queues on the link. The
+slipped time is counted (`slipped=` in the status line; the real-time factor shows it too).
 
 Message rates: ODOMETRY, HIL_STATE_QUATERNION and HIL_SENSOR every step (in HIL_SENSOR the
-IMU every step, mag at 100 Hz, baro at 50 Hz, as `fields_updated` says), HIL_GPS at 10 Hz,
-ESC_STATUS at 50 Hz, EXTENDED_SYS_STATE on change and at 1 Hz; messages of one step go out
+IMU every step, mag at 100 Hz, baro at 50 Hz, as `fields_updated` says), HIL_GPS at 10 Hz
+(`--gps-rate`), ESC_STATUS at 50 Hz (`--esc-rate`; 0 turns either off), EXTENDED_SYS_STATE on change and at 1 Hz; messages of one step go out
 in one write, ODOMETRY before HIL_STATE_QUATERNION so that a reader knows at once which one
 carries the state. SET_MESSAGE_INTERVAL (COMMAND_LONG 511) changes the rate of HIL_SENSOR,
 HIL_GPS, HIL_STATE_QUATERNION, ODOMETRY and ESC_STATUS (PX4 asks for HIL_STATE_QUATERNION
@@ -115,6 +121,8 @@ class SessionConfig:
     physics_rate_hz: float = 1000.0
     sensor_rate_hz: float = 500.0
     lockstep: bool = True
+    gps_rate_hz: float = GPS_RATE_HZ  # 0: off
+    esc_rate_hz: float = ESC_RATE_HZ  # 0: off
 
     def steps_per_exchange(self) -> int:
         ratio = self.physics_rate_hz / self.sensor_rate_hz
@@ -146,6 +154,8 @@ class SessionCounters:
     commands_in: int = 0
     ignored: int = 0  # well-formed messages the simulator has no use for
     resets: int = 0
+    slips: int = 0  # real time: gaps longer than --max-lag-ms that simulated time skipped
+    slipped_s: float = 0.0  # ... and their total wall time
 
 
 @dataclass(frozen=True)
@@ -184,10 +194,11 @@ class SimulatorSession:
 
     # --- set-up ---------------------------------------------------------------------
     def _default_intervals(self) -> dict[int, int]:
-        """Stream intervals in exchanges (0 = off): every step; GPS at GPS_RATE_HZ, ESC_STATUS at ESC_RATE_HZ."""
+        """Stream intervals in exchanges (0 = off): every step; HIL_GPS and ESC_STATUS at their rates."""
         every = {i: 1 for i in STREAM_IDS}
-        for msg_id, rate in ((MSG_ID_HIL_GPS, GPS_RATE_HZ), (MSG_ID_ESC_STATUS, ESC_RATE_HZ)):
-            every[msg_id] = max(1, int(round(self.config.sensor_rate_hz / rate)))
+        for msg_id, rate in ((MSG_ID_HIL_GPS, self.config.gps_rate_hz),
+                             (MSG_ID_ESC_STATUS, self.config.esc_rate_hz)):
+            every[msg_id] = max(1, int(round(self.config.sensor_rate_hz / rate))) if rate > 0 else 0
         return every
 
     def _reset_exchange(self) -> None:
@@ -404,6 +415,9 @@ class ServerOptions:
     status_interval_s: float = 5.0
     resend_timeout_s: float = 0.5
     spin_s: float = 0.0
+    max_lag_s: float = 0.1
+    gps_rate_hz: float = GPS_RATE_HZ
+    esc_rate_hz: float = ESC_RATE_HZ
 
 
 class SimulatorServer:
@@ -483,7 +497,8 @@ class SimulatorServer:
         age = s.command_age_s()
         return (f"t={t:.3f} s rtf={rtf:.2f}x in={lc.messages_in} out={lc.messages_out} "
                 f"answers={c.answers} stale={c.stale_answers} rejected={c.rejected_commands} "
-                f"resends={c.resends} dropped={lc.send_dropped} garbage={lc.garbage_bytes}B "
+                f"resends={c.resends} slipped={c.slipped_s:.3f}s/{c.slips} "
+                f"dropped={lc.send_dropped} garbage={lc.garbage_bytes}B "
                 f"bad_crc={lc.bad_crc} bad_frames={lc.bad_frames} unknown={lc.unknown} "
                 f"cmd_age={'-' if age is None else f'{age * 1e3:.0f} ms'}")
 
@@ -530,6 +545,7 @@ class SimulatorServer:
     def _run_realtime(self) -> None:
         s = self.session
         step_s = 1.0 / (self.options.rate_hz * self.options.speed)
+        max_lag_s = max(self.options.max_lag_s, step_s)
         next_step: float | None = None
         while self.running:
             now = time.monotonic()
@@ -540,15 +556,18 @@ class SimulatorServer:
                 self._send_pending(now)
                 self._log_step()
             if next_step is not None:
-                behind = 0
-                while now >= next_step and behind < 10 * s.n_sub:
+                lag = now - next_step
+                if lag > max_lag_s:  # this process did not run (machine stalled): slip, do not catch up
+                    s.counters.slips += 1
+                    s.counters.slipped_s += lag
+                    next_step = now
+                steps = 0
+                while now >= next_step and steps < 10 * s.n_sub:  # then read the link again
                     if s.step_realtime() and s.streaming:
                         self._send_pending(now)
                         self._log_step()
                     next_step += step_s
-                    behind += 1
-                if now - next_step > 0.1:  # fell far behind (machine stalled): do not try to catch up
-                    next_step = now
+                    steps += 1
                 timeout = max(0.0, next_step - time.monotonic())
             else:
                 timeout = 0.05
@@ -579,6 +598,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--realtime", action="store_true", help="pace by the wall clock instead of lockstep")
     p.add_argument("--speed", type=float, default=1.0, metavar="F",
                    help="with --realtime: run F times faster than real time (default: %(default)s)")
+    p.add_argument("--max-lag-ms", type=float, default=100.0, metavar="MS",
+                   help="with --realtime: catch up on at most MS of wall time the plant fell behind; "
+                        "a longer gap (the machine stalled) makes simulated time slip by it instead "
+                        "(default: %(default)g)")
+    p.add_argument("--gps-rate", type=float, default=GPS_RATE_HZ, metavar="HZ",
+                   help="HIL_GPS messages per simulated second, 0 = off (default: %(default)g)")
+    p.add_argument("--esc-rate", type=float, default=ESC_RATE_HZ, metavar="HZ",
+                   help="ESC_STATUS updates (two messages each, rotors 1-4 and 5-8) per simulated second, "
+                        "0 = off (default: %(default)g)")
     p.add_argument("--reset-on-connect", action="store_true",
                    help="put the vehicle back on the ground at t = 0 for every new connection")
     p.add_argument("--log", metavar="FILE", default=None, help="write the plant's truth (plant.csv)")
@@ -601,8 +629,14 @@ def options_from_args(args: argparse.Namespace) -> ServerOptions:
         value = getattr(args, name)
         if not (math.isfinite(value) and value > 0):
             raise ValueError(f"--{name.replace('_', '-')} must be a positive number, got {value}")
-    if not (math.isfinite(args.spin_us) and args.spin_us >= 0):
-        raise ValueError(f"--spin-us must be a number >= 0, got {args.spin_us}")
+    for name in ("spin_us", "max_lag_ms", "gps_rate", "esc_rate"):
+        value = getattr(args, name)
+        if not (math.isfinite(value) and value >= 0):
+            raise ValueError(f"--{name.replace('_', '-')} must be a number >= 0, got {value}")
+    for name in ("gps_rate", "esc_rate"):
+        value = getattr(args, name)
+        if value > args.sensor_rate:
+            raise ValueError(f"--{name.replace('_', '-')} {value:g} exceeds --sensor-rate {args.sensor_rate:g}")
     return ServerOptions(
         listen=parse_endpoint(args.listen, default_scheme="tcpin"),
         airframe_path=args.airframe, profile=args.profile, seed=args.seed,
@@ -610,7 +644,8 @@ def options_from_args(args: argparse.Namespace) -> ServerOptions:
         home=parse_home(args.home) if args.home else DEFAULT_HOME,
         realtime=args.realtime, speed=args.speed, reset_on_connect=args.reset_on_connect,
         log_path=args.log, status_interval_s=args.status_interval, resend_timeout_s=args.resend_timeout,
-        spin_s=args.spin_us * 1e-6)
+        spin_s=args.spin_us * 1e-6, max_lag_s=args.max_lag_ms * 1e-3,
+        gps_rate_hz=args.gps_rate, esc_rate_hz=args.esc_rate)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -619,7 +654,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         opts = options_from_args(args)
         airframe = load_airframe(opts.airframe_path)
-        config = SessionConfig(opts.rate_hz, opts.sensor_rate_hz, lockstep=not opts.realtime)
+        config = SessionConfig(opts.rate_hz, opts.sensor_rate_hz, lockstep=not opts.realtime,
+                               gps_rate_hz=opts.gps_rate_hz, esc_rate_hz=opts.esc_rate_hz)
         config.steps_per_exchange()
         config.exchange_usec()
         if args.cpu is not None:

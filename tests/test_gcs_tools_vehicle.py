@@ -75,6 +75,7 @@ class FakeAutopilot:
         self.requests_sent = 0
         self.received: list[str] = []
         self.commands: list[object] = []
+        self.intervals: dict[int, float] = {}
         self.error: BaseException | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -217,6 +218,11 @@ class FakeAutopilot:
                 self.flying_since = time.monotonic()
             self._command_ack(c, mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_DENIED)
         elif c == mavlink.MAV_CMD_NAV_LAND:
+            if self.flying_since is None:
+                self.landed = mavlink.MAV_LANDED_STATE_ON_GROUND  # lands at once
+            self._command_ack(c, mavlink.MAV_RESULT_ACCEPTED)
+        elif c == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            self.intervals[int(msg.param1)] = msg.param2
             self._command_ack(c, mavlink.MAV_RESULT_ACCEPTED)
         elif c == mavlink.MAV_CMD_REQUEST_MESSAGE and msg.param1 == 242:
             self._command_ack(c, mavlink.MAV_RESULT_ACCEPTED)
@@ -367,6 +373,15 @@ def test_commands_are_resent_until_acked(link) -> None:
     with pytest.raises(vh.VehicleTimeout, match="command COMPONENT_ARM_DISARM: COMMAND_ACK did not come after 5 tries"):
         vehicle.disarm()
     assert time.monotonic() - t0 < 3.5
+
+
+def test_stream_rates_are_asked_with_set_message_interval(link) -> None:
+    vehicle, start = link
+    fake = start()
+    vehicle.set_message_interval(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50.0)
+    vehicle.set_message_interval(mavlink.MAVLINK_MSG_ID_ATTITUDE, 0.0)
+    vehicle.set_message_interval(mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, -1.0)
+    assert fake.intervals == {32: 20000.0, 30: 0.0, 375: -1.0}  # µs; 0 = default, -1 = stop
 
 
 def test_commands_over_a_link_dropping_10_percent(link) -> None:
@@ -570,3 +585,20 @@ def test_octo_gcs_fly_global_frame_uses_the_vehicles_home(fake_for_cli) -> None:
     assert _cli(port, "fly", "circle", "--frame", "global", "--turns", "1", "--timeout", "20") == 0
     circle = fake.mission[0]
     assert (circle.frame, circle.x, circle.y, circle.z, circle.param3) == (3, 473977420, 85455940, 5.0, 1.0)
+
+
+def test_octo_gcs_fly_lands_a_mission_that_ends_in_the_air(fake_for_cli, tmp_path, capsys) -> None:
+    port, start = fake_for_cli
+    fake = start()
+    path = ms.write_wpl(tmp_path / "hover.waypoints", waypoints(2))
+    real_fly = fake._fly
+
+    def fly_and_stay_up(now: float) -> None:  # the fake lands by itself only when told to
+        real_fly(now)
+        if fake.flying_since is None and fake.mission_state == mavlink.MISSION_STATE_COMPLETE and \
+                mavlink.MAV_CMD_NAV_LAND not in [m.command for m in fake.commands]:
+            fake.landed = mavlink.MAV_LANDED_STATE_IN_AIR
+    fake._fly = fly_and_stay_up
+    assert _cli(port, "fly", str(path), "--timeout", "20") == 0
+    assert "commanded NAV_LAND (the mission ends in the air)" in capsys.readouterr().err
+    assert [m.command for m in fake.commands].count(mavlink.MAV_CMD_NAV_LAND) >= 1

@@ -495,7 +495,7 @@ def test_octo_gcs_record_and_plot(net: Net, bridged: Bridged, tmp_path: Path, ca
     def feed() -> None:  # the flight, once the recorder listens
         try:
             wait_until(lambda: len(net.hub.info.peers_zid()) == 1, "the recorder to join")
-            net.wait_matching("octo/1/telemetry/position")
+            time.sleep(0.5)  # its subscriber declared (a probe publisher here made zenoh lose it at times)
             src = Source(bridged.port)
             announce(src, bridged)
             for k in range(60):
@@ -526,3 +526,19 @@ def test_octo_gcs_record_and_plot(net: Net, bridged: Bridged, tmp_path: Path, ca
 def test_octo_gcs_record_without_data_fails_cleanly(net: Net, tmp_path: Path, capsys) -> None:
     assert gcs_cli.main(["record", "--out", str(tmp_path / "r"), "--timeout", "0.5", *_zenoh_args(net)]) == 1
     assert "the reference never changed" in capsys.readouterr().err
+
+
+def test_octo_gcs_fly_bridge_publishes_while_flying(net: Net, capsys) -> None:
+    from test_gcs_tools_vehicle import FakeAutopilot, free_udp_port
+    got = Collector()
+    sub = net.hub.declare_subscriber("octo/**", got)
+    port = free_udp_port()
+    with FakeAutopilot(port):
+        code = gcs_cli.main(["fly", "circle", "--bridge", "--connect", f"udpin:127.0.0.1:{port}", "--timeout", "20",
+                             *_zenoh_args(net)])
+    sub.undeclare()
+    assert code == 0, capsys.readouterr().err
+    statuses = got.of("octo/1/status")
+    assert any(p["mode"] == "AUTO.MISSION" and p["armed"] for p in statuses)
+    assert [p["event"] for p in got.of("octo/1/mission")].count("reached") == 2
+    assert statuses[-1]["link"]["connected"] is False  # the bridge's last word when fly ends
