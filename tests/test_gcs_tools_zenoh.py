@@ -181,6 +181,11 @@ class Collector:
             return [p for k, _, p, _ in self.samples if k == key]
 
 
+def alive_keys(session: zenoh.Session) -> list[str]:
+    """The liveliness tokens octo/*/alive the session can see now."""
+    return sorted(str(r.ok.key_expr) for r in session.liveliness().get("octo/*/alive", timeout=0.5) if r.ok)
+
+
 # --- schema ------------------------------------------------------------------------------------
 
 def test_px4_mode_names() -> None:
@@ -299,8 +304,17 @@ def test_high_rate_topics_arrive_at_their_rate(net: Net, bridged: Bridged) -> No
 def test_late_subscriber_gets_status_and_liveliness_then_link_loss_restart_and_new_sysid(
         net: Net, bridged: Bridged) -> None:
     src = Source(bridged.port)
+    beating = threading.Event()
+    beating.set()
+
+    def beat() -> None:  # heartbeats at 10 Hz while `beating` (the link timeout is 0.5 s)
+        while beating.is_set():
+            src.send(heartbeat())
+            time.sleep(0.1)
+    beats = threading.Thread(target=beat)
     try:
         src.send(heartbeat(), *tick(5000))
+        beats.start()
         wait_until(lambda: 1 in bridged.bridge.vehicles and bridged.bridge.vehicles[1].connected, "the vehicle")
         late = net.peer()  # started after the status was published
         replies = [r.ok for r in late.get("octo/1/status", timeout=2.0) if r.ok is not None]
@@ -309,18 +323,22 @@ def test_late_subscriber_gets_status_and_liveliness_then_link_loss_restart_and_n
         assert status["topic"] == "status" and status["armed"] and status["mode"] == "AUTO.MISSION"
         everything = {str(r.ok.key_expr) for r in late.get("octo/1/**", timeout=2.0) if r.ok is not None}
         assert {"octo/1/status", "octo/1/telemetry/position", "octo/1/telemetry/controller"} <= everything
-        alive = [str(r.ok.key_expr) for r in late.liveliness().get("octo/*/alive", timeout=2.0) if r.ok]
-        assert alive == ["octo/1/alive"]
+        # A new peer learns the tokens alive at its arrival as the routing settles: within a moment.
+        wait_until(lambda: alive_keys(late) == ["octo/1/alive"], "vehicle 1's liveliness token")
 
         got = Collector()
         sub = late.declare_subscriber("octo/*/status", got)
         tokens: list[str] = []
-        live = late.liveliness().declare_subscriber("octo/*/alive", lambda s: tokens.append(str(s.kind)))
+        live = late.liveliness().declare_subscriber("octo/*/alive", lambda s: tokens.append(str(s.kind)),
+                                                    history=True)
         net.wait_matching("octo/1/status")
+        wait_until(lambda: "SampleKind.PUT" in tokens, "the token through the liveliness subscriber")
+        beating.clear()
+        beats.join()
         # No more heartbeats: after link_timeout_s (0.5 s) the link is lost and the token goes.
         wait_until(lambda: any(not p["link"]["connected"] for p in got.of("octo/1/status")), "link lost")
         wait_until(lambda: "SampleKind.DELETE" in tokens, "the liveliness token to go")
-        assert [r for r in late.liveliness().get("octo/*/alive", timeout=1.0) if r.ok] == []
+        assert alive_keys(late) == []
         # The autopilot restarts: its time starts again near zero.
         src.send(heartbeat(armed=False), *tick(200))
         wait_until(lambda: any(p["link"]["restarts"] == 1 and p["link"]["connected"] for p in got.of("octo/1/status")),
@@ -331,11 +349,13 @@ def test_late_subscriber_gets_status_and_liveliness_then_link_loss_restart_and_n
         other.send(heartbeat(), *tick(100))
         other.close()
         wait_until(lambda: got.of("octo/2/status"), "vehicle 2's status")
-        alive = sorted(str(r.ok.key_expr) for r in late.liveliness().get("octo/*/alive", timeout=2.0) if r.ok)
-        assert alive == ["octo/1/alive", "octo/2/alive"]
+        wait_until(lambda: alive_keys(late) == ["octo/1/alive", "octo/2/alive"], "both tokens")
         sub.undeclare()
         live.undeclare()
     finally:
+        beating.clear()
+        if beats.is_alive():
+            beats.join()
         src.close()
 
 
@@ -506,8 +526,8 @@ def test_octo_gcs_record_and_plot(net: Net, bridged: Bridged, tmp_path: Path, ca
             failures.append(exc)
     feeder = threading.Thread(target=feed)
     feeder.start()
-    # The recording session runs in the main thread: zenoh-python 1.10 sometimes stops calling
-    # the subscriber callbacks of a session opened in another thread (seen in this suite).
+    # The recording session runs in the main thread: in this process of many sessions, zenoh 1.10
+    # sometimes routed nothing to a subscriber opened in another thread (docs/ZENOH.md, caveats).
     code = gcs_cli.main(["record", "--out", str(out_dir), "--duration", "0.5", "--timeout", "20", "--case", "step",
                          "--profile", "ideal", *_zenoh_args(net)])
     feeder.join(timeout=20)
