@@ -456,6 +456,7 @@ class FlyProgress:
 CASES = ("step", "circle")
 LANDING_COMMANDS = (ms.MAV_CMD_NAV_LAND, 20)  # NAV_LAND, NAV_RETURN_TO_LAUNCH
 LANDED_ON_GROUND = 1  # MAV_LANDED_STATE_ON_GROUND
+ARMABLE_TIMEOUT_S = 30.0  # a vehicle still starting up (no state yet) is not armable: wait for it
 BUILDER_OPTIONS = ("north", "east", "hold_s", "radius", "period", "turns", "centre_north", "centre_east",
                    "altitude", "yaw_deg")
 
@@ -496,6 +497,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
         vehicle.listeners.append(progress.tick)
         _print_items(items, sys.stderr)
         _upload(vehicle, items)
+        vehicle.wait_armable(min(ARMABLE_TIMEOUT_S, max(0.1, deadline - time.monotonic())))
         vehicle.arm()
         armed_by_us = True
         vehicle.wait_armed(True, 5.0)

@@ -412,6 +412,7 @@ class VehicleState:
     home: tuple[float, float, float] | None = None
     altitude_m: float | None = None
     t_sim_s: float | None = None
+    armable: bool = False  # SYS_STATUS health bit MAV_SYS_STATUS_PREARM_CHECK (MAVSDK's is_armable)
     statustext: deque[tuple[float, int, str]] = field(default_factory=lambda: deque(maxlen=20))
 
 
@@ -484,6 +485,8 @@ class Vehicle:
             s.system_status = enum_name("MAV_STATE", msg.system_status, "MAV_STATE_")
         elif kind == "EXTENDED_SYS_STATE":
             s.landed_state = msg.landed_state
+        elif kind == "SYS_STATUS":
+            s.armable = bool(msg.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK)
         elif kind == "MISSION_CURRENT":
             s.mission_seq, s.mission_total, s.mission_state = msg.seq, msg.total, msg.mission_state
         elif kind == "MISSION_ITEM_REACHED":
@@ -677,6 +680,10 @@ class Vehicle:
         """Wait for EXTENDED_SYS_STATE landed_state ON_GROUND."""
         self.wait_for(lambda _m: self.state.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND, timeout,
                       "landed (EXTENDED_SYS_STATE ON_GROUND)")
+
+    def wait_armable(self, timeout: float) -> None:
+        """Wait until SYS_STATUS says the pre-arm checks pass (health bit 0x10000000)."""
+        self.wait_for(lambda _m: self.state.armable, timeout, "armable (SYS_STATUS pre-arm checks passed)")
 
     def wait_armed(self, armed: bool, timeout: float) -> None:
         """Wait for a HEARTBEAT whose armed bit is `armed`."""

@@ -130,6 +130,8 @@ class FakeAutopilot:
         self.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_OCTOROTOR, mavlink.MAV_AUTOPILOT_GENERIC, base,
                                                     self.custom_mode, mavlink.MAV_STATE_ACTIVE, 3))
         self.send(mavlink.MAVLink_extended_sys_state_message(0, self.landed))
+        prearm = mavlink.MAV_SYS_STATUS_PREARM_CHECK  # the pre-arm checks pass: armable
+        self.send(mavlink.MAVLink_sys_status_message(prearm, prearm, prearm, 0, 0, -1, -1, 0, 0, 0, 0, 0, 0))
         self.send(mavlink.MAVLink_mission_current_message(self.seq, len(self.mission), self.mission_state, 0))
 
     def _request(self, seq: int) -> None:
