@@ -21,6 +21,7 @@ from pathlib import Path
 
 from autopilot.absmc import AbsmcController
 from autopilot.airframe import AirframeError, load_airframe
+from autopilot.gains import PRESETS
 from autopilot.gcs.commander import Commander
 from autopilot.gcs.link import EndpointConfig, GcsLink, default_endpoints
 from autopilot.gcs.link import parse_endpoint as parse_gcs_endpoint
@@ -76,8 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="control rate (default: %(default)g)")
     p.add_argument("--airframe", metavar="PATH", default=None,
                    help="airframe TOML, the controller's nominal model (default: the packaged paper airframe)")
-    p.add_argument("--gains", choices=("default", "paper"), default="default",
-                   help="gain preset (default: %(default)s)")
+    p.add_argument("--gains", choices=tuple(PRESETS), default="default",
+                   help="gain preset; hil: a wider boundary layer for a loop with ~5-20 ms of delay, "
+                        "as over a serial line (autopilot/gains.py) (default: %(default)s)")
     p.add_argument("--no-adapt", dest="adapt", action="store_false",
                    help="fix gamma at its nominal value (default: LMA adaptation on)")
     p.add_argument("--epsilon", type=float, default=None, metavar="EPS",
@@ -176,7 +178,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         log(loop.stats.summary().format())
         rtf = loop.real_time_factor()
         if rtf is not None:
-            log(f"flew {loop.t_flight:.3f} s at {rtf:.2f}x real time")
+            log(f"flew {loop.t_flight:.3f} s at {rtf:.2f}x real time, from simulator time {loop.t0:.6f} s")
         c = decoder.counters
         lc = port.counters
         log(f"link: {lc.messages_in} in, {lc.messages_out} out, garbage {lc.garbage_bytes} B, "

@@ -12,7 +12,11 @@ to a MavlinkPort:
   deadline, then spins, and skips (counts as overruns) ticks it is too late for rather than
   bursting. Time steps come from the monotonic clock; the flight's own time (reference,
   record, --duration) follows the simulator's time_usec, so a lagging simulator holds the
-  reference back instead of falling behind it.
+  reference back instead of falling behind it. The simulator's state period is the smallest
+  time_usec step seen; a larger step counts the states in between as missing (lost on the
+  link), and a tick whose newest state arrived more than one state period plus one control
+  period ago counts as late (with state at half the control rate, every other tick reuses
+  the previous state, which is on time, not late).
 
 Failsafe (declared behaviour). A state that is rejected (non-finite, implausible, unknown
 frame), or in real time no fresh state for STALE_AFTER_S (100 ms of wall time), puts the
@@ -475,8 +479,9 @@ class RealtimeRunner(LinkRunner):
         self._latest: StateSample | None = None
         self._latest_at = -math.inf
         self._bad = False  # the newest state message was rejected
-        self._fresh = False  # a good state arrived since the previous tick
         self._t_sim = -math.inf
+        self._prev_time_usec: int | None = None
+        self.state_period_us: int | None = None  # the smallest time_usec step seen
 
     def _absorb(self, timeout_s: float) -> None:
         for msg in self.port.receive(timeout_s):
@@ -487,11 +492,25 @@ class RealtimeRunner(LinkRunner):
                 self.loop.stats.state_rejected()
                 self._bad = sample.rejected != "stale" or self._bad
                 continue
-            self.loop.stats.state_received()
+            self.loop.stats.state_received(self._missing_before(sample.time_usec))
             self._trim_streams(sample)
             self._latest, self._latest_at = sample, time.monotonic()
             self._bad = False
-            self._fresh = True
+
+    def _missing_before(self, time_usec: int) -> int:
+        """States the simulator sent between the previous good one and this one (never seen)."""
+        prev, self._prev_time_usec = self._prev_time_usec, time_usec
+        step = time_usec - prev if prev is not None else 0
+        if step <= 0:
+            return 0
+        if self.state_period_us is None or step < self.state_period_us:
+            self.state_period_us = step
+        return max(0, int(round(step / self.state_period_us)) - 1)
+
+    def _late(self, tick: float) -> bool:
+        """The newest state is older than one state period plus one control period (wall time)."""
+        period_s = (self.state_period_us or 0) * 1e-6 / self.speed
+        return tick - self._latest_at > period_s + self.scheduler.period_s
 
     def run(self) -> None:
         loop = self.loop
@@ -517,14 +536,13 @@ class RealtimeRunner(LinkRunner):
             age = min(tick - self._latest_at, self.loop.nominal_dt / self.speed)
             t_sim = max(latest.time_usec / 1e6 + age * self.speed, self._t_sim)
             self._t_sim = t_sim
-            if not self._fresh:
+            if self._late(tick):
                 loop.stats.state_late()
             if self._bad or tick - self._latest_at > STALE_AFTER_S:  # wall-clock staleness
                 result = loop.no_state(t, wall0, t_sim)
             else:
                 assert latest.state is not None
                 result = loop.control(t, latest.state, wall0, t_sim)
-            self._fresh = False
             self.port.send(actuator_controls(latest.time_usec, result.motors, loop.armed, lockstep=False))
             self.between_ticks()  # in the slack before the next deadline
             if self._done(loop.t_flight):

@@ -84,29 +84,13 @@ def build_parser() -> argparse.ArgumentParser:
                            "(default: lockstep)")
     demo.add_argument("--out", metavar="DIR", default=None,
                       help="output directory (default: runs/<YYYYmmdd-HHMMSS>-<case>/)")
-    demo.add_argument("--profile", choices=("ideal", "realistic"), default="ideal",
-                      help="plant model: the paper's ideal one, or realistic with motor lag, coaxial "
-                           "loss, rotor inertia and sensor noise (default: %(default)s)")
-    demo.add_argument("--gains", choices=("default", "paper"), default="default",
-                      help="gain preset: the tuned default, or the paper's eq. (47) (default: %(default)s)")
-    demo.add_argument("--no-adapt", dest="adapt", action="store_false",
-                      help="fix gamma at its nominal value, no LMA adaptation (default: adaptation on)")
-    demo.add_argument("--epsilon", metavar="EPS", type=_non_negative_float, default=None,
-                      help="boundary layer of sat(s/eps); 0 gives the paper's sgn "
-                           "(default: the gain preset's)")
-    demo.add_argument("--mass-scale", metavar="F", type=_positive_float, default=1.0,
-                      help="plant mass times F, unknown to the controller (default: %(default)s)")
-    demo.add_argument("--seed", metavar="N", type=_non_negative_int, default=0,
-                      help="random seed of the realistic profile's noise (default: %(default)s)")
+    _add_plant_and_controller_options(demo)
     demo.add_argument("--duration", metavar="S", type=_positive_float, default=None,
                       help="simulated seconds (default: 20 for step, 40 for circle)")
     demo.add_argument("--plant-rate", metavar="HZ", type=_positive_float, default=1000.0,
                       help="plant (RK4) integration rate (default: %(default)g)")
     demo.add_argument("--control-rate", metavar="HZ", type=_positive_float, default=500.0,
                       help="controller rate, one time-series row per control step (default: %(default)g)")
-    demo.add_argument("--airframe", metavar="PATH", default=None,
-                      help="airframe TOML file (default: the packaged paper airframe, "
-                           "autopilot/airframes/coax_octo_paper.toml)")
     demo.add_argument("--no-figures", dest="figures", action="store_false",
                       help="skip the PNG figures (default: draw them)")
     _add_up_parser(sub)
@@ -132,11 +116,25 @@ def _add_hil_parser(sub: Any) -> None:
     hil.add_argument("--loss", metavar="P", type=_non_negative_float, default=0.01,
                      help="probability that a MAVLink frame is lost on the line (default: %(default)s)")
     hil.add_argument("--sensor-rate", metavar="HZ", type=_positive_float, default=None,
-                     help="state messages per second (default: the fastest the line carries)")
+                     help="state messages per second, dividing 1000 (default: the fastest the line carries)")
+    hil.add_argument("--control-rate", metavar="HZ", type=_positive_float, default=500.0,
+                     help="octo-autopilot's control rate, one actuator message each (default: %(default)g)")
+    hil.add_argument("--esc-rate", metavar="HZ", type=_non_negative_float, default=50.0,
+                     help="octo-sitl's ESC_STATUS rate, 0 = off (default: %(default)g)")
+    hil.add_argument("--gps-rate", metavar="HZ", type=_non_negative_float, default=10.0,
+                     help="octo-sitl's HIL_GPS rate, 0 = off (default: %(default)g)")
+    hil.add_argument("--max-lag-ms", metavar="MS", type=_non_negative_float, default=100.0,
+                     help="octo-sitl catches up on at most MS it fell behind the clock; a longer stall of "
+                          "this machine slips simulated time instead (default: %(default)g)")
     hil.add_argument("--duration", metavar="S", type=_positive_float, default=None,
                      help="flight time (default: 20 for step, 40 for circle)")
     hil.add_argument("--profile", choices=("ideal", "realistic"), default="ideal",
                      help="plant model (default: %(default)s)")
+    hil.add_argument("--gains", choices=("hil", "default", "paper"), default="hil",
+                     help="octo-autopilot's gain preset; hil widens the boundary layer so that the ~12 ms "
+                          "the line adds to the loop does not make it limit-cycle (default: %(default)s)")
+    hil.add_argument("--epsilon", metavar="EPS", type=_non_negative_float, default=None,
+                     help="boundary layer of sat(s/eps), 0 = sgn (default: the gain preset's)")
     hil.add_argument("--seed", metavar="N", type=_non_negative_int, default=0,
                      help="seed of the line's losses and jitter and of the plant's noise (default: %(default)s)")
     hil.add_argument("--sitl-serial", metavar="DEVICE:BAUD", default=None,
@@ -156,7 +154,10 @@ def hil(args: argparse.Namespace) -> int:
 
     cfg = HilConfig(case=args.case, duration=args.duration, baud=args.baud, latency_s=args.latency_ms / 1e3,
                     jitter_s=args.jitter_ms / 1e3, loss=args.loss, seed=args.seed,
-                    sensor_rate_hz=args.sensor_rate, profile=args.profile, sitl_serial=args.sitl_serial)
+                    sensor_rate_hz=args.sensor_rate, control_rate_hz=args.control_rate, esc_rate_hz=args.esc_rate,
+                    gps_rate_hz=args.gps_rate, max_lag_ms=args.max_lag_ms, profile=args.profile,
+                    gains=args.gains, epsilon=args.epsilon,
+                    sitl_serial=args.sitl_serial)
     out = Path(args.out) if args.out else Path("runs") / f"{datetime.now():%Y%m%d-%H%M%S}-hil-{args.case}"
     try:
         if args.sitl_serial:
@@ -172,21 +173,23 @@ def hil(args: argparse.Namespace) -> int:
 
 
 def _add_plant_and_controller_options(p: argparse.ArgumentParser) -> None:
-    """Options shared by `up` and `hil`: which vehicle and controller run."""
+    """Options shared by `demo` and `up`: which vehicle and controller run."""
     p.add_argument("--airframe", metavar="PATH", default=None,
-                   help="airframe TOML file (default: the packaged paper airframe)")
+                   help="airframe TOML file (default: the packaged paper airframe, "
+                        "autopilot/airframes/coax_octo_paper.toml)")
     p.add_argument("--profile", choices=("ideal", "realistic"), default="ideal",
-                   help="plant model (default: %(default)s)")
-    p.add_argument("--seed", metavar="N", type=_non_negative_int, default=0,
-                   help="random seed of the realistic profile's noise (default: %(default)s)")
+                   help="plant model: the paper's ideal one, or realistic with motor lag, coaxial "
+                        "loss, rotor inertia and sensor noise (default: %(default)s)")
+    p.add_argument("--gains", choices=("default", "paper"), default="default",
+                   help="gain preset: the tuned default, or the paper's eq. (47) (default: %(default)s)")
+    p.add_argument("--no-adapt", dest="adapt", action="store_false",
+                   help="fix gamma at its nominal value, no LMA adaptation (default: adaptation on)")
+    p.add_argument("--epsilon", metavar="EPS", type=_non_negative_float, default=None,
+                   help="boundary layer of sat(s/eps); 0 gives the paper's sgn (default: the gain preset's)")
     p.add_argument("--mass-scale", metavar="F", type=_positive_float, default=1.0,
                    help="plant mass times F, unknown to the controller (default: %(default)s)")
-    p.add_argument("--gains", choices=("default", "paper"), default="default",
-                   help="gain preset (default: %(default)s)")
-    p.add_argument("--no-adapt", dest="adapt", action="store_false",
-                   help="fix gamma at its nominal value (default: adaptation on)")
-    p.add_argument("--epsilon", metavar="EPS", type=_non_negative_float, default=None,
-                   help="boundary layer of sat(s/eps); 0 gives sgn (default: the gain preset's)")
+    p.add_argument("--seed", metavar="N", type=_non_negative_int, default=0,
+                   help="random seed of the realistic profile's noise (default: %(default)s)")
 
 
 def _add_up_parser(sub: Any) -> None:

@@ -1,32 +1,61 @@
 """`octo-sim hil`: hardware-in-the-loop rehearsal of the simulator link over a serial line.
 
 Locally it makes a virtual cable: two pseudo-terminals joined by `sitl.serial_line`, which
-limits the byte rate to the baud rate and adds latency, jitter and frame loss; octo-sitl
-opens one end, octo-autopilot the other, as they would open real UARTs, and both run in
-real time. Before flying it checks the link budget (`sitl.link_budget`) and refuses rates
-the line cannot carry, saying which rates fit. After the flight it reports the line's
-statistics, the autopilot's loop timing and whether the case met its targets.
+limits the byte rate to the baud rate, adds latency, jitter and frame loss and has a UART's
+finite transmit buffer; octo-sitl opens one end, octo-autopilot the other, as they would
+open real UARTs, and both run in real time. Before flying it checks the link budget
+(`sitl.link_budget`) and refuses rates the line cannot carry, saying which rates fit and
+with which options. After the flight it reports the line's statistics (delays on the line
+and lateness of this machine told apart), the autopilot's loop timing, states lost and late,
+the plant's real-time factor, and whether the case met its target.
+
+Real time on a machine that stalls. octo-sitl catches up when its process was not
+scheduled (up to `--max-lag-ms`, 100 ms: simulated time stays wall time, and the autopilot
+meets each stall as a stall of its flight computer), and lets simulated time slip over
+longer gaps (see `sitl.server`). Both are reported; a flight that slipped more than
+MAX_SLIP_FRACTION of its wall time was not a real-time rehearsal and does not meet the
+target. `--max-lag-ms 5` instead makes the simulated world stand still whenever this machine
+pauses, which shows the line's own delays on a machine that pauses often.
+
+The autopilot flies the `hil` gain preset by default: the line adds ~12 ms to the loop, and
+the default preset's boundary layer (eps = 0.02) is stable only below ~6 ms of loop delay
+(autopilot/gains.py says why); `--gains default` shows the limit cycle it gets instead.
 
 With real hardware the two ends are real devices on two machines: `octo-sim hil
 --sitl-serial /dev/ttyUSB0:921600` runs only the plant on the PC's port (after the same
-budget check), and the flight computer runs `octo-autopilot --sim serial:/dev/ttyAMA0:921600
---realtime ...` on its own.
+budget check, with the same options), and the flight computer runs `octo-autopilot --sim
+serial:/dev/ttyAMA0:921600 --realtime ...` on its own; the command to run there is printed.
 """
 from __future__ import annotations
 
+import math
+import re
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
 
+import numpy as np
+
+from autopilot.sim_link_loop import STALE_AFTER_S
 from gcs_tools.launcher import ChildFailed, ChildSpec, Stack
-from sitl.link_budget import ESC_RATE_HZ, GPS_RATE_HZ, max_fitting_rate, simulator_link
+from sitl.link_budget import ESC_RATE_HZ, FIT_UTILISATION, GPS_RATE_HZ, simulator_link
 from sitl.serial_line import LineModel, SerialLineEmulator
 
 PHYSICS_RATE_HZ = 1000.0
 HIL_RMS_TARGET_M = {"circle": 0.005, "step": 0.005}
-CANDIDATE_SENSOR_RATES = (500.0, 250.0, 200.0, 125.0, 100.0, 50.0, 40.0, 25.0, 20.0, 10.0)
+# State rates octo-sitl accepts: they divide the 1 kHz physics rate into whole microseconds.
+CANDIDATE_SENSOR_RATES = (500.0, 250.0, 200.0, 125.0, 100.0, 50.0, 40.0, 25.0, 20.0, 10.0, 8.0, 5.0, 4.0, 2.0, 1.0)
+CANDIDATE_CONTROL_RATES = (500.0, 400.0, 250.0, 200.0, 125.0, 100.0, 50.0, 40.0, 25.0, 20.0, 10.0)
+STANDARD_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600, 1000000,
+                  1152000, 1500000, 2000000, 2500000, 3000000, 3500000, 4000000)
+MIN_STATE_RATE_HZ = 4.0 / STALE_AFTER_S  # four states per stale-state window: three may be lost
+UART_BUFFER_BYTES = 4096  # Linux serial core's transmit buffer (UART_XMIT_SIZE)
+MAX_SLIP_FRACTION = 0.2  # a flight whose simulated time slipped more than this is not real time
+FLEW = re.compile(r"flew ([0-9.]+) s at ([0-9.]+)x real time, from simulator time ([0-9.]+) s")
+SLIPPED = re.compile(r"slipped=([0-9.]+)s/([0-9]+)")
+CAUGHT_UP = re.compile(r"caught_up=([0-9]+)/max ([0-9.]+) ms")
 
 
 class BudgetRefused(ValueError):
@@ -44,73 +73,159 @@ class HilConfig:
     seed: int = 0
     sensor_rate_hz: float | None = None  # None: the fastest that fits the line
     control_rate_hz: float = 500.0
+    esc_rate_hz: float = ESC_RATE_HZ
+    gps_rate_hz: float = GPS_RATE_HZ
+    max_lag_ms: float = 100.0
     profile: str = "ideal"
-    gains: str = "default"
-    max_lag_ms: float = 5.0
+    gains: str = "hil"  # the boundary layer for a loop with delay (autopilot/gains.py)
+    epsilon: float | None = None  # None: the preset's
     sitl_serial: str | None = None  # DEVICE:BAUD of a real port: run the plant only
 
     def resolved_duration(self) -> float:
         return self.duration if self.duration is not None else {"step": 20.0, "circle": 40.0}[self.case]
 
+    def budget(self, sensor_rate_hz: float):
+        return simulator_link(self.baud, sensor_rate_hz, self.control_rate_hz,
+                              gps_rate_hz=self.gps_rate_hz, esc_rate_hz=self.esc_rate_hz)
+
 
 def choose_sensor_rate(cfg: HilConfig) -> float:
     """The sensor rate to fly: the one asked for if it fits, else the fastest candidate that fits."""
     if cfg.sensor_rate_hz is not None:
-        budget = simulator_link(cfg.baud, cfg.sensor_rate_hz, cfg.control_rate_hz)
+        budget = cfg.budget(cfg.sensor_rate_hz)
         if not budget.fits:
-            raise BudgetRefused(refusal(cfg.baud, budget.report()))
+            raise BudgetRefused(refusal(cfg, budget.report()))
         return cfg.sensor_rate_hz
     for rate in CANDIDATE_SENSOR_RATES:
-        if simulator_link(cfg.baud, rate, cfg.control_rate_hz).fits:
+        if rate < max(cfg.esc_rate_hz, cfg.gps_rate_hz):
+            break
+        if rate <= cfg.control_rate_hz and cfg.budget(rate).fits:
             return rate
-    default = simulator_link(cfg.baud, cfg.control_rate_hz, cfg.control_rate_hz)
-    raise BudgetRefused(refusal(cfg.baud, default.report()))
+    raise BudgetRefused(refusal(cfg, cfg.budget(min(CANDIDATE_SENSOR_RATES[1], cfg.control_rate_hz)).report()))
 
 
-def refusal(baud: int, report: str) -> str:
-    """Why the rates do not fit, and which would."""
-    fits = []
-    for esc, gps in ((ESC_RATE_HZ, GPS_RATE_HZ), (10.0, 5.0)):
-        for msgs in (("ODOMETRY",), ("HIL_STATE_QUATERNION",)):
-            r = max_fitting_rate(baud, msgs, gps_rate_hz=gps, esc_rate_hz=esc)
-            fits.append(f"{msgs[0]} every sensor step at <= {r:.0f} Hz (and the autopilot answering each), "
-                        f"with ESC_STATUS at {esc:g} Hz and HIL_GPS at {gps:g} Hz" if r >= 1 else
-                        f"nothing with {msgs[0]}, ESC_STATUS at {esc:g} Hz and HIL_GPS at {gps:g} Hz")
-    return (f"the simulator link's rates do not fit a {baud} baud line:\n{report}\nwhat fits:\n  "
-            + "\n  ".join(fits))
+def _fastest_fit(baud: int, esc: float, gps: float) -> tuple[float, float, object] | None:
+    """(sensor rate, control rate, budget) of the fastest candidates that fit, or None."""
+    for sensor in CANDIDATE_SENSOR_RATES:
+        if sensor < max(esc, gps):  # octo-sitl sends ESC_STATUS and HIL_GPS with a state
+            break
+        for control in CANDIDATE_CONTROL_RATES:
+            if control < sensor:
+                break
+            b = simulator_link(baud, sensor, control, gps_rate_hz=gps, esc_rate_hz=esc)
+            if b.fits:
+                return sensor, control, b
+    return None
+
+
+def lowest_baud(cfg: HilConfig, sensor_rate_hz: float) -> int | None:
+    """The lowest standard baud rate that carries these rates (None: none does)."""
+    for baud in STANDARD_BAUDS:
+        if simulator_link(baud, sensor_rate_hz, cfg.control_rate_hz, gps_rate_hz=cfg.gps_rate_hz,
+                          esc_rate_hz=cfg.esc_rate_hz).fits:
+            return baud
+    return None
+
+
+def refusal(cfg: HilConfig, report: str) -> str:
+    """Why the rates do not fit, which would (as options of octo-sim hil, octo-sitl and
+    octo-autopilot), and which baud rate carries the rates asked for."""
+    lines = [f"the simulator link's rates do not fit a {cfg.baud} baud line:", report,
+             f"what fits {cfg.baud} baud (fastest state rate first; ESC_STATUS and HIL_GPS slower or off):"]
+    seen = set()
+    best = 0.0
+    for esc, gps in ((cfg.esc_rate_hz, cfg.gps_rate_hz), (10.0, 5.0), (0.0, 0.0)):
+        if (esc, gps) in seen:
+            continue
+        seen.add((esc, gps))
+        fit = _fastest_fit(cfg.baud, esc, gps)
+        if fit is None:
+            fixed = simulator_link(cfg.baud, 0.0, 0.0, gps_rate_hz=gps, esc_rate_hz=esc)
+            lines.append(f"  with --esc-rate {esc:g} --gps-rate {gps:g}: nothing (a state rate of at least "
+                         f"{max(esc, gps, 1.0):g} Hz does not fit; ESC_STATUS and HIL_GPS alone take "
+                         f"{fixed.utilisation(fixed.directions[0]):.0%} of the line)")
+            continue
+        sensor, control, b = fit
+        best = max(best, sensor)
+        use = ", ".join(f"{d.name} {b.utilisation(d):.0%}" for d in b.directions)
+        lines.append(f"  octo-sim hil --baud {cfg.baud} --sensor-rate {sensor:g} --control-rate {control:g} "
+                     f"--esc-rate {esc:g} --gps-rate {gps:g}   ({use})")
+        lines.append(f"    on real devices: octo-sitl --realtime --sensor-rate {sensor:g} --esc-rate {esc:g} "
+                     f"--gps-rate {gps:g}; octo-autopilot --realtime --rate {control:g} --gains {cfg.gains}")
+    asked = cfg.sensor_rate_hz if cfg.sensor_rate_hz is not None else min(250.0, cfg.control_rate_hz)
+    baud = lowest_baud(cfg, asked)
+    lines.append(f"the state at {asked:g} Hz with control at {cfg.control_rate_hz:g} Hz, ESC_STATUS at "
+                 f"{cfg.esc_rate_hz:g} Hz and HIL_GPS at {cfg.gps_rate_hz:g} Hz needs "
+                 + (f"at least {baud} baud" if baud else "more than any standard baud rate"))
+    if best < MIN_STATE_RATE_HZ:
+        lines.append(f"none of these flies the case: below {MIN_STATE_RATE_HZ:g} Hz of state a few lost messages "
+                     f"trip octo-autopilot's stale-state failsafe ({STALE_AFTER_S * 1e3:g} ms without a state), and "
+                     "the controller is tuned for 500 Hz")
+    lines.append(f"(a direction fits at <= {FIT_UTILISATION:.0%} of the line; at rates far below the defaults the "
+                 "rehearsal shows whether the case still flies)")
+    return "\n".join(lines)
 
 
 def _module(name: str) -> list[str]:
     return [sys.executable, "-m", name]
 
 
+def sitl_argv(cfg: HilConfig, listen: str, sensor_rate: float) -> list[str]:
+    return [*_module("sitl.server"), "--listen", listen, "--realtime",
+            "--sensor-rate", f"{sensor_rate:g}", "--rate", f"{PHYSICS_RATE_HZ:g}", "--profile", cfg.profile,
+            "--seed", str(cfg.seed), "--max-lag-ms", f"{cfg.max_lag_ms:g}",
+            "--esc-rate", f"{cfg.esc_rate_hz:g}", "--gps-rate", f"{cfg.gps_rate_hz:g}"]
+
+
+def truth_rms(plant_csv: Path, case: str, t0: float, duration: float, window_start: float) -> float | None:
+    """RMS 3-D error of the plant's truth against the reference at the same simulated time
+    (flight time = plant time - t0), over [window_start, duration] of flight time."""
+    from autopilot.main import demo_trajectory
+    from autopilot.references import sample_trajectory
+
+    if not plant_csv.exists():
+        return None
+    data = np.genfromtxt(plant_csv, delimiter=",", names=True)
+    if data.size == 0:
+        return None
+    t = data["t"] - t0
+    m = (t >= window_start) & (t <= duration)
+    if not m.any():
+        return None
+    ref = sample_trajectory(demo_trajectory(case), t[m])
+    err2 = (ref[:, 0] - data["x"][m]) ** 2 + (ref[:, 1] - data["y"][m]) ** 2 + (ref[:, 2] - data["z"][m]) ** 2
+    return math.sqrt(float(np.mean(err2)))
+
+
 def run_hil(cfg: HilConfig, out_dir: Path, out: TextIO = sys.stderr) -> dict:
     """Fly the case over an emulated serial line; returns the rehearsal report (also printed)."""
     from autopilot.airframe import load_airframe
-    from gcs_tools.runs.metrics import compute_metrics
+    from gcs_tools.runs.metrics import DEFAULT_SETTLE_WINDOW_S, compute_metrics
     from gcs_tools.runs.timeseries import read_csv
 
     sensor_rate = choose_sensor_rate(cfg)
-    budget = simulator_link(cfg.baud, sensor_rate, cfg.control_rate_hz)
+    budget = cfg.budget(sensor_rate)
     out.write(budget.report() + "\n")
     duration = cfg.resolved_duration()
     out_dir.mkdir(parents=True, exist_ok=True)
-    ts_path = out_dir / "timeseries.csv"
+    ts_path, plant_path = out_dir / "timeseries.csv", out_dir / "plant.csv"
     ts_path.unlink(missing_ok=True)
+    plant_path.unlink(missing_ok=True)
     model = LineModel(baud=cfg.baud, latency_s=cfg.latency_s, jitter_s=cfg.jitter_s, loss=cfg.loss, seed=cfg.seed,
-                      buffer_bytes=4096)
+                      buffer_bytes=UART_BUFFER_BYTES)
     with SerialLineEmulator(model) as line, Stack(echo=out) as stack:
         out.write(f"serial line: {line.end_a} (octo-sitl) <-> {line.end_b} (octo-autopilot), {cfg.baud} baud, "
-                  f"latency {cfg.latency_s * 1e3:g} ms, jitter {cfg.jitter_s * 1e3:g} ms, loss {cfg.loss:.1%}\n")
-        stack.start(ChildSpec("octo-sitl", [
-            *_module("sitl.server"), "--listen", f"serial:{line.end_a}:{cfg.baud}", "--realtime",
-            "--sensor-rate", repr(sensor_rate), "--rate", repr(PHYSICS_RATE_HZ), "--profile", cfg.profile,
-            "--seed", str(cfg.seed), "--status-interval", "5", "--max-lag-ms", repr(cfg.max_lag_ms)]))
+                  f"latency {cfg.latency_s * 1e3:g} ms, jitter {cfg.jitter_s * 1e3:g} ms, loss {cfg.loss:.1%}, "
+                  f"{UART_BUFFER_BYTES} B transmit buffers\n")
+        sitl = stack.start(ChildSpec("octo-sitl", [
+            *sitl_argv(cfg, f"serial:{line.end_a}:{cfg.baud}", sensor_rate),
+            "--status-interval", "5", "--log", str(plant_path)]))
         time.sleep(0.5)
         ap = stack.start(ChildSpec("octo-autopilot", [
             *_module("autopilot.main"), "--sim", f"serial:{line.end_b}:{cfg.baud}", "--realtime",
-            "--demo", cfg.case, "--duration", repr(duration), "--rate", repr(cfg.control_rate_hz),
-            "--gains", cfg.gains, "--log", str(ts_path), "--connect-timeout", "20"]))
+            "--demo", cfg.case, "--duration", repr(duration), "--rate", f"{cfg.control_rate_hz:g}",
+            "--gains", cfg.gains, *(["--epsilon", repr(cfg.epsilon)] if cfg.epsilon is not None else []),
+            "--log", str(ts_path), "--connect-timeout", "20"]))
         deadline = time.monotonic() + duration * 1.5 + 60.0
         while ap.alive():
             dead = stack.wait_any(timeout_s=0.2)
@@ -119,33 +234,66 @@ def run_hil(cfg: HilConfig, out_dir: Path, out: TextIO = sys.stderr) -> dict:
             if time.monotonic() > deadline:
                 raise ChildFailed("octo-autopilot did not finish the rehearsal in time; its last lines:\n"
                                   + "\n".join(f"    {x}" for x in ap.tail))
+        down, up = line.a_to_b.stats.snapshot(), line.b_to_a.stats.snapshot()  # the flight's, not after it
         if ap.proc.returncode != 0:
             raise stack.failure(ap, "failed")
+        if ap.reader is not None:
+            ap.reader.join(timeout=2.0)
         loop_line = next((x for x in reversed(ap.tail) if "loop:" in x), "")
+        flew = next((m for m in map(FLEW.search, reversed(ap.tail)) if m), None)
+    if sitl.reader is not None:
+        sitl.reader.join(timeout=2.0)
+    slipped = next((m for m in map(SLIPPED.search, reversed(sitl.tail)) if m), None)
+    caught_up = next((m for m in map(CAUGHT_UP.search, reversed(sitl.tail)) if m), None)
     airframe = load_airframe()
     metrics = compute_metrics(read_csv(ts_path), case=cfg.case, profile=cfg.profile, wall_seconds=duration,
                               thrust_min_N=airframe.thrust_min_N, thrust_max_N=airframe.thrust_max_N)
     rms = metrics["rms_position_error_m"]
     target = HIL_RMS_TARGET_M[cfg.case]
+    rtf = float(flew.group(2)) if flew else None
+    t0 = float(flew.group(3)) if flew else 0.0
+    slipped_s = float(slipped.group(1)) if slipped else None
+    wall_s = duration / rtf if rtf else None
+    real_time = (slipped_s is not None and wall_s is not None and slipped_s <= MAX_SLIP_FRACTION * wall_s)
+    rms_truth = truth_rms(plant_path, cfg.case, t0, duration, DEFAULT_SETTLE_WINDOW_S[cfg.case])
     report = {
+        "case": cfg.case, "duration_s": duration, "gains": cfg.gains, "epsilon": cfg.epsilon,
         "baud": cfg.baud, "latency_s": cfg.latency_s, "jitter_s": cfg.jitter_s, "loss": cfg.loss,
         "sensor_rate_hz": sensor_rate, "control_rate_hz": cfg.control_rate_hz,
+        "esc_rate_hz": cfg.esc_rate_hz, "gps_rate_hz": cfg.gps_rate_hz, "max_lag_ms": cfg.max_lag_ms,
         "budget_utilisation": [budget.utilisation(d) for d in budget.directions],
-        "line": {name: d.stats.as_dict()
-                 for name, d in (("plant_to_autopilot", line.a_to_b), ("autopilot_to_plant", line.b_to_a))},
+        "line": {"plant_to_autopilot": down.as_dict(), "autopilot_to_plant": up.as_dict()},
         "loop": loop_line.split("loop:", 1)[-1].strip(),
+        "real_time_factor": rtf, "slipped_s": slipped_s, "slips": int(slipped.group(2)) if slipped else None,
+        "catch_ups": int(caught_up.group(1)) if caught_up else None,
+        "max_catch_up_s": float(caught_up.group(2)) * 1e-3 if caught_up else None,
+        "real_time": real_time,
         "rms_position_error_m": rms, "rms_target_m": target,
-        "meets_target": rms is not None and rms <= target,
+        "rms_truth_position_error_m": rms_truth,
+        "meets_target": rms is not None and rms <= target and real_time,
         "metrics": metrics,
     }
-    down, up = line.a_to_b.stats, line.b_to_a.stats
+
+    def ms(x: float) -> str:
+        return f"{x * 1e3:.2f}"
+
     out.write(
-        f"rehearsal: plant->autopilot {down.frames} frames, {down.frames_lost} lost, delay mean "
-        f"{down.mean_delay_s * 1e3:.2f} ms max {down.max_delay_s * 1e3:.2f} ms; autopilot->plant {up.frames} frames, "
-        f"{up.frames_lost} lost, delay mean {up.mean_delay_s * 1e3:.2f} ms max {up.max_delay_s * 1e3:.2f} ms\n"
+        f"rehearsal: plant->autopilot {down.frames} frames, {down.frames_lost} lost, {down.frames_overflow} "
+        f"overflowed; delay mean {ms(down.mean_delay_s)} ms p99 {ms(down.delay_percentile_s(99))} max "
+        f"{ms(down.max_delay_s)} (of which this machine's lateness mean {ms(down.mean_late_s)} max "
+        f"{ms(down.max_late_s)})\n"
+        f"rehearsal: autopilot->plant {up.frames} frames, {up.frames_lost} lost, {up.frames_overflow} overflowed; "
+        f"delay mean {ms(up.mean_delay_s)} ms p99 {ms(up.delay_percentile_s(99))} max {ms(up.max_delay_s)} "
+        f"(lateness mean {ms(up.mean_late_s)} max {ms(up.max_late_s)})\n"
         f"rehearsal: {report['loop']}\n"
-        f"rehearsal: RMS position error {rms * 1e3 if rms is not None else float('nan'):.2f} mm "
-        f"(target <= {target * 1e3:g} mm): {'MEETS' if report['meets_target'] else 'MISSES'} the target\n")
+        f"rehearsal: real-time factor {rtf if rtf is not None else float('nan'):.2f}x; octo-sitl caught up on "
+        f"{report['catch_ups']} gaps (longest {(report['max_catch_up_s'] or 0.0) * 1e3:.0f} ms) and slipped "
+        f"{slipped_s if slipped_s is not None else float('nan'):.2f} s over {report['slips']} longer stalls "
+        f"(> {cfg.max_lag_ms:g} ms){'' if real_time else ': NOT a real-time flight'}\n"
+        f"rehearsal: RMS position error from {DEFAULT_SETTLE_WINDOW_S[cfg.case]:g} s "
+        f"{rms * 1e3 if rms is not None else float('nan'):.2f} mm (target <= {target * 1e3:g} mm; the plant's "
+        f"truth: {rms_truth * 1e3 if rms_truth is not None else float('nan'):.2f} mm): "
+        f"{'MEETS' if report['meets_target'] else 'MISSES'} the target\n")
     return report
 
 
@@ -156,13 +304,13 @@ def run_sitl_on_device(cfg: HilConfig, out: TextIO = sys.stderr) -> int:
         raise ValueError(f"--sitl-serial must be DEVICE:BAUD, got {cfg.sitl_serial!r}")
     cfg.baud = int(baud_text)
     sensor_rate = choose_sensor_rate(cfg)
-    out.write(simulator_link(cfg.baud, sensor_rate, cfg.control_rate_hz).report() + "\n")
+    out.write(cfg.budget(sensor_rate).report() + "\n")
     out.write(f"on the flight computer: octo-autopilot --sim serial:<its device>:{cfg.baud} --realtime "
-              f"--demo {cfg.case} (or with its GCS link)\n")
+              f"--rate {cfg.control_rate_hz:g} --gains {cfg.gains}"
+              f"{f' --epsilon {cfg.epsilon:g}' if cfg.epsilon is not None else ''} --demo {cfg.case} "
+              f"--log timeseries.csv (or with its GCS link instead of --demo)\n")
     with Stack(echo=out) as stack:
-        stack.start(ChildSpec("octo-sitl", [
-            *_module("sitl.server"), "--listen", f"serial:{device}:{cfg.baud}", "--realtime",
-            "--sensor-rate", repr(sensor_rate), "--profile", cfg.profile, "--seed", str(cfg.seed)]))
+        stack.start(ChildSpec("octo-sitl", sitl_argv(cfg, f"serial:{device}:{cfg.baud}", sensor_rate)))
         try:
             dead = stack.wait_any()
         except KeyboardInterrupt:

@@ -77,8 +77,8 @@ def simulator_link(baud: int, sensor_rate_hz: float, control_rate_hz: float,
     down = [(m, sensor_rate_hz) for m in state_messages]
     down += [("HIL_GPS", gps_rate_hz), ("ESC_STATUS", 2 * esc_rate_hz), ("HEARTBEAT", 1.0)]
     up = [("HIL_ACTUATOR_CONTROLS", max(sensor_rate_hz, control_rate_hz)), ("HEARTBEAT", 1.0)]
-    return Budget(baud, (Direction("plant -> autopilot", tuple(down)),
-                         Direction("autopilot -> plant", tuple(up))))
+    return Budget(baud, (Direction("plant -> autopilot", tuple((m, r) for m, r in down if r > 0)),
+                         Direction("autopilot -> plant", tuple((m, r) for m, r in up if r > 0))))
 
 
 def max_fitting_rate(baud: int, state_messages: tuple[str, ...] = ("ODOMETRY",),

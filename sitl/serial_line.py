@@ -29,7 +29,7 @@ import threading
 import time
 import tty
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 MAVLINK1_MAGIC, MAVLINK2_MAGIC = 0xFE, 0xFD
 _SIGNED = 0x01
@@ -99,6 +99,7 @@ class DirectionStats:
     frames: int = 0
     frames_lost: int = 0  # to line noise (`loss`)
     frames_overflow: int = 0  # did not fit the transmit buffer
+    bytes_overrun: int = 0  # delivered while the receiving end had no room (nobody reading)
     bytes_in: int = 0
     bytes_out: int = 0
     max_delay_s: float = 0.0
@@ -125,10 +126,14 @@ class DirectionStats:
         d = sorted(self.delays_s)
         return d[min(len(d) - 1, int(round(q / 100.0 * (len(d) - 1))))]
 
+    def snapshot(self) -> "DirectionStats":
+        """A copy as of now (the line thread keeps counting in this one)."""
+        return replace(self, delays_s=list(self.delays_s))
+
     def as_dict(self) -> dict:
         """Counts and delays (seconds), for a report."""
         return {"frames": self.frames, "frames_lost": self.frames_lost, "frames_overflow": self.frames_overflow,
-                "bytes_in": self.bytes_in, "bytes_out": self.bytes_out,
+                "bytes_in": self.bytes_in, "bytes_out": self.bytes_out, "bytes_overrun": self.bytes_overrun,
                 "delay_mean_s": self.mean_delay_s, "delay_p50_s": self.delay_percentile_s(50),
                 "delay_p99_s": self.delay_percentile_s(99), "delay_max_s": self.max_delay_s,
                 "emulator_late_mean_s": self.mean_late_s, "emulator_late_max_s": self.max_late_s}
@@ -225,17 +230,19 @@ class SerialLineEmulator:
         except OSError:  # EIO while no program holds the slave end open
             return b""
 
-    def _write(self, fd: int, data: bytes) -> None:
+    def _write(self, fd: int, data: bytes, direction: _Direction) -> None:
+        """Deliver without waiting: bytes the receiving end has no room for are lost, as a UART's
+        receive overrun loses them when nobody reads the port (and this thread never stalls)."""
         view = memoryview(data)
-        deadline = time.monotonic() + 0.5
-        while view and time.monotonic() < deadline:
+        while view:
             try:
                 n = os.write(fd, view)
-                view = view[n:]
-            except (BlockingIOError, InterruptedError):
-                select.select([], [fd], [], 0.01)
-            except OSError:
-                return
+            except InterruptedError:
+                continue
+            except OSError:  # BlockingIOError (full) or the end is gone
+                break
+            view = view[n:]
+        direction.stats.bytes_overrun += len(view)
 
     def _run(self) -> None:
         ma, mb = self._masters
@@ -251,10 +258,10 @@ class SerialLineEmulator:
                 self.b_to_a.accept(self._read(mb), now)
             out_b = self.a_to_b.due(now)
             if out_b:
-                self._write(mb, out_b)
+                self._write(mb, out_b, self.a_to_b)
             out_a = self.b_to_a.due(now)
             if out_a:
-                self._write(ma, out_a)
+                self._write(ma, out_a, self.b_to_a)
 
     def stop(self) -> None:
         self._stop.set()

@@ -27,21 +27,25 @@ last good command, so a broken autopilot cannot stall the plant and NaN never re
 Real time (`--realtime [--speed F]`): physics steps are paced by the monotonic clock
 (F times real time), each with the latest valid command; state goes out every sensor step.
 Simulated time starts with the first autopilot; when the autopilot goes away the motors stop
-(an ESC losing its signal) and the vehicle falls, as hardware would. A plant that falls
-behind the clock by at most `--max-lag-ms` (a late wake-up) catches up, stepping back to
-back; one further behind was not running at all (its machine stalled), and simulated time
-slips by the gap instead, as Gazebo's does when it cannot keep up: the simulated world stands
-still while its simulator does, rather than flying that long on a command nobody could
-update and then sending the states of the gap in a burst that queues on the link. The
+(an ESC losing its signal) and the vehicle falls, as hardware would. When the plant falls
+behind the clock (its process was not scheduled) it catches up, stepping back to back with
+the command it has and sending each step's state, so simulated time stays wall time and the
+autopilot meets the gap as a real vehicle would meet a stall of its flight computer; gaps
+are counted (`caught_up=`). A gap longer than `--max-lag-ms` (100 ms) is not caught up:
+simulated time slips by it, as Gazebo's does when it cannot keep up, rather than flying that
+long on a command nobody could update and then queueing the gap's states on the link. A
+small `--max-lag-ms` makes the simulated world stand still whenever its simulator does (a
+machine that pauses every process at once, as some virtual machines do). The
 slipped time is counted (`slipped=` in the status line; the real-time factor shows it too).
 
 Message rates: ODOMETRY, HIL_STATE_QUATERNION and HIL_SENSOR every step (in HIL_SENSOR the
 IMU every step, mag at 100 Hz, baro at 50 Hz, as `fields_updated` says), HIL_GPS at 10 Hz
-(`--gps-rate`), ESC_STATUS at 50 Hz (`--esc-rate`; 0 turns either off), EXTENDED_SYS_STATE on change and at 1 Hz; messages of one step go out
-in one write, ODOMETRY before HIL_STATE_QUATERNION so that a reader knows at once which one
-carries the state. SET_MESSAGE_INTERVAL (COMMAND_LONG 511) changes the rate of HIL_SENSOR,
-HIL_GPS, HIL_STATE_QUATERNION, ODOMETRY and ESC_STATUS (PX4 asks for HIL_STATE_QUATERNION
-this way; octo-autopilot turns off the two it does not read).
+(`--gps-rate`), ESC_STATUS at 50 Hz (`--esc-rate`; 0 turns either off), EXTENDED_SYS_STATE
+on change and at 1 Hz; messages of one step go out in one write, ODOMETRY before
+HIL_STATE_QUATERNION so that a reader knows at once which one carries the state.
+SET_MESSAGE_INTERVAL (COMMAND_LONG 511) changes the rate of HIL_SENSOR, HIL_GPS,
+HIL_STATE_QUATERNION, ODOMETRY and ESC_STATUS (PX4 asks for HIL_STATE_QUATERNION this way;
+octo-autopilot turns off the two it does not read).
 
 Both modes: HEARTBEAT at 1 Hz of wall time; a status line on stderr every `--status-interval` s;
 clean exit on SIGINT/SIGTERM. A disconnected autopilot is waited for; `--reset-on-connect`
@@ -156,6 +160,8 @@ class SessionCounters:
     resets: int = 0
     slips: int = 0  # real time: gaps longer than --max-lag-ms that simulated time skipped
     slipped_s: float = 0.0  # ... and their total wall time
+    catch_ups: int = 0  # real time: gaps of more than two physics steps caught up on
+    max_catch_up_s: float = 0.0  # ... the longest
 
 
 @dataclass(frozen=True)
@@ -497,7 +503,8 @@ class SimulatorServer:
         age = s.command_age_s()
         return (f"t={t:.3f} s rtf={rtf:.2f}x in={lc.messages_in} out={lc.messages_out} "
                 f"answers={c.answers} stale={c.stale_answers} rejected={c.rejected_commands} "
-                f"resends={c.resends} slipped={c.slipped_s:.3f}s/{c.slips} "
+                f"resends={c.resends} caught_up={c.catch_ups}/max {c.max_catch_up_s * 1e3:.0f} ms "
+                f"slipped={c.slipped_s:.3f}s/{c.slips} "
                 f"dropped={lc.send_dropped} garbage={lc.garbage_bytes}B "
                 f"bad_crc={lc.bad_crc} bad_frames={lc.bad_frames} unknown={lc.unknown} "
                 f"cmd_age={'-' if age is None else f'{age * 1e3:.0f} ms'}")
@@ -547,6 +554,7 @@ class SimulatorServer:
         step_s = 1.0 / (self.options.rate_hz * self.options.speed)
         max_lag_s = max(self.options.max_lag_s, step_s)
         next_step: float | None = None
+        catching_up = False
         while self.running:
             now = time.monotonic()
             self._heartbeat(now)
@@ -561,6 +569,11 @@ class SimulatorServer:
                     s.counters.slips += 1
                     s.counters.slipped_s += lag
                     next_step = now
+                elif lag > 2 * step_s:
+                    if not catching_up:  # a new gap (one gap may take several passes)
+                        s.counters.catch_ups += 1
+                    s.counters.max_catch_up_s = max(s.counters.max_catch_up_s, lag)
+                catching_up = lag > 2 * step_s
                 steps = 0
                 while now >= next_step and steps < 10 * s.n_sub:  # then read the link again
                     if s.step_realtime() and s.streaming:
