@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from autopilot.airframe import AirframeError, load_airframe
+from autopilot.gains import PRESETS
 from gcs_tools.runs.figures import make_figures
 from gcs_tools.runs.metrics import CHANNELS, compute_metrics, write_metrics
 from gcs_tools.runs.timeseries import read_csv, write_csv
@@ -180,8 +181,9 @@ def _add_plant_and_controller_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--profile", choices=("ideal", "realistic"), default="ideal",
                    help="plant model: the paper's ideal one, or realistic with motor lag, coaxial "
                         "loss, rotor inertia and sensor noise (default: %(default)s)")
-    p.add_argument("--gains", choices=("default", "paper"), default="default",
-                   help="gain preset: the tuned default, or the paper's eq. (47) (default: %(default)s)")
+    p.add_argument("--gains", choices=sorted(PRESETS), default="default",
+                   help="gain preset: the tuned default, the paper's eq. (47), or hil (a wider boundary "
+                        "layer for a serial line's loop delay) (default: %(default)s)")
     p.add_argument("--no-adapt", dest="adapt", action="store_false",
                    help="fix gamma at its nominal value, no LMA adaptation (default: adaptation on)")
     p.add_argument("--epsilon", metavar="EPS", type=_non_negative_float, default=None,
