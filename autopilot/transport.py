@@ -130,35 +130,10 @@ def _write_all(fd_write, fd: int, data: bytes) -> bool:
     return True
 
 
-class TcpClientLink(ByteLink):
-    """TCP client with TCP_NODELAY; `connect` retries until accepted or a deadline passes."""
+class _TcpStream(ByteLink):
+    """Reading and writing one connected, non-blocking TCP socket; a broken one is dropped."""
 
-    def __init__(self, host: str, port: int) -> None:
-        self.address = (host, port)
-        self.sock: socket.socket | None = None
-
-    def connect(self, timeout_s: float | None = None, retry_interval_s: float = 0.2) -> bool:
-        """Try to connect until `timeout_s` (None: forever); True once connected."""
-        deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        while True:
-            sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            sock.settimeout(max(0.05, retry_interval_s))
-            try:
-                sock.connect(self.address)
-            except OSError:
-                sock.close()
-                if deadline is not None and time.monotonic() + retry_interval_s > deadline:
-                    return False
-                time.sleep(retry_interval_s)
-                continue
-            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            sock.setblocking(False)
-            self.sock = sock
-            self.generation += 1
-            return True
-
-    def filenos(self) -> list[int]:
-        return [self.sock.fileno()] if self.sock else []
+    sock: socket.socket | None = None
 
     def read(self) -> bytes:
         if self.sock is None:
@@ -192,6 +167,37 @@ class TcpClientLink(ByteLink):
     def connected(self) -> bool:
         return self.sock is not None
 
+
+class TcpClientLink(_TcpStream):
+    """TCP client with TCP_NODELAY; `connect` retries until accepted or a deadline passes."""
+
+    def __init__(self, host: str, port: int) -> None:
+        self.address = (host, port)
+        self.sock: socket.socket | None = None
+
+    def connect(self, timeout_s: float | None = None, retry_interval_s: float = 0.2) -> bool:
+        """Try to connect until `timeout_s` (None: forever); True once connected."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while True:
+            sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            sock.settimeout(max(0.05, retry_interval_s))
+            try:
+                sock.connect(self.address)
+            except OSError:
+                sock.close()
+                if deadline is not None and time.monotonic() + retry_interval_s > deadline:
+                    return False
+                time.sleep(retry_interval_s)
+                continue
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            sock.setblocking(False)
+            self.sock = sock
+            self.generation += 1
+            return True
+
+    def filenos(self) -> list[int]:
+        return [self.sock.fileno()] if self.sock else []
+
     def close(self) -> None:
         self._drop()
 
@@ -199,7 +205,7 @@ class TcpClientLink(ByteLink):
         return f"tcp:{self.address[0]}:{self.address[1]}"
 
 
-class TcpServerLink(ByteLink):
+class TcpServerLink(_TcpStream):
     """TCP server for one peer at a time; a new connection replaces the current one.
 
     Replacing (rather than refusing) means a half-open socket left by a killed client never
@@ -244,37 +250,11 @@ class TcpServerLink(ByteLink):
 
     def read(self) -> bytes:
         self._accept()
-        if self.sock is None:
-            return b""
-        try:
-            data = self.sock.recv(_READ_CHUNK)
-        except BlockingIOError:
-            return b""
-        except OSError:
-            self._drop()
-            return b""
-        if not data:
-            self._drop()
-        return data
-
-    def write(self, data: bytes) -> bool:
-        if self.sock is None:
-            return False
-        try:
-            return _write_all(self.sock.send, self.sock.fileno(), data)
-        except OSError:
-            self._drop()
-            return False
+        return super().read()
 
     def _drop(self) -> None:
-        if self.sock is not None:
-            self.sock.close()
-            self.sock = None
-            self.peer = None
-
-    @property
-    def connected(self) -> bool:
-        return self.sock is not None
+        super()._drop()
+        self.peer = None
 
     def close(self) -> None:
         self._drop()

@@ -150,6 +150,20 @@ class Stack:
             time.sleep(poll_s)
         return None
 
+    def wait_exit(self, child: Child, bound_s: float, what: str, may_finish: tuple[Child, ...] = ()) -> None:
+        """Block until `child` exits; ChildFailed if another child dies first (children in
+        `may_finish` may end with exit code 0) or `child` is still running after `bound_s`."""
+        deadline = time.monotonic() + bound_s
+        while child.alive():
+            time.sleep(0.2)
+            for other in self.children:
+                if other is child or other.alive() or (other in may_finish and other.proc.returncode == 0):
+                    continue
+                raise self.failure(other, f"exited during {what}")
+            if time.monotonic() > deadline:
+                raise ChildFailed(f"{child.name} did not finish {what} within {bound_s:.0f} s (hung?); "
+                                  "its last lines:\n" + "\n".join(f"    {line}" for line in child.tail))
+
     def stop(self, grace_s: float = STOP_GRACE_S) -> None:
         """SIGTERM every child's process group, wait up to `grace_s`, then SIGKILL what is left."""
         for child in reversed(self.children):

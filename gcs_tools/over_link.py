@@ -68,15 +68,7 @@ def run_over_link(cfg: RunConfig, out_dir: Path, progress: Callable[[float, floa
         stack.start(sitl)
         wall0 = time.perf_counter()
         ap = stack.start(autopilot)
-        deadline = time.monotonic() + bound
-        while ap.alive():
-            dead = stack.wait_any(timeout_s=0.2)
-            if dead is not None and dead is not ap:
-                raise stack.failure(dead, "exited during the flight")
-            if time.monotonic() > deadline:
-                raise ChildFailed(f"octo-autopilot did not finish the {duration:g} s flight within "
-                                  f"{bound:.0f} s (hung?); its last lines:\n" +
-                                  "\n".join(f"    {line}" for line in ap.tail))
+        stack.wait_exit(ap, bound, f"the {duration:g} s flight")
         wall = time.perf_counter() - wall0
         if ap.proc.returncode != 0:
             raise stack.failure(ap, "failed")

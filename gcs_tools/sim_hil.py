@@ -39,7 +39,7 @@ from typing import TextIO
 import numpy as np
 
 from autopilot.sim_link_loop import STALE_AFTER_S
-from gcs_tools.launcher import ChildFailed, ChildSpec, Stack
+from gcs_tools.launcher import ChildSpec, Stack
 from sitl.link_budget import ESC_RATE_HZ, FIT_UTILISATION, GPS_RATE_HZ, simulator_link
 from sitl.serial_line import LineModel, SerialLineEmulator
 
@@ -226,14 +226,7 @@ def run_hil(cfg: HilConfig, out_dir: Path, out: TextIO = sys.stderr) -> dict:
             "--demo", cfg.case, "--duration", repr(duration), "--rate", f"{cfg.control_rate_hz:g}",
             "--gains", cfg.gains, *(["--epsilon", repr(cfg.epsilon)] if cfg.epsilon is not None else []),
             "--log", str(ts_path), "--connect-timeout", "20"]))
-        deadline = time.monotonic() + duration * 1.5 + 60.0
-        while ap.alive():
-            dead = stack.wait_any(timeout_s=0.2)
-            if dead is not None and dead is not ap:
-                raise stack.failure(dead, "exited during the rehearsal")
-            if time.monotonic() > deadline:
-                raise ChildFailed("octo-autopilot did not finish the rehearsal in time; its last lines:\n"
-                                  + "\n".join(f"    {x}" for x in ap.tail))
+        stack.wait_exit(ap, duration * 1.5 + 60.0, "the rehearsal")
         down, up = line.a_to_b.stats.snapshot(), line.b_to_a.stats.snapshot()  # the flight's, not after it
         if ap.proc.returncode != 0:
             raise stack.failure(ap, "failed")

@@ -90,16 +90,8 @@ def run_through_stack(cfg: RunConfig, out_dir: Path, progress: Callable[[float, 
         time.sleep(1.0)  # the recorder's zenoh session meets the bridge
         wall0 = time.perf_counter()
         pilot = stack.start(fly)
-        deadline = time.monotonic() + bound
-        while pilot.alive():
-            time.sleep(0.2)
-            for child in stack.children:
-                # the recorder stops by itself at the end of the recorded span: that is fine
-                if child is not pilot and not child.alive() and not (child is rec and child.proc.returncode == 0):
-                    raise stack.failure(child, "exited during the flight")
-            if time.monotonic() > deadline:
-                raise ChildFailed(f"octo-gcs fly did not finish within {bound:.0f} s; its last lines:\n"
-                                  + "\n".join(f"    {x}" for x in pilot.tail))
+        # the recorder stops by itself at the end of the recorded span: that is fine
+        stack.wait_exit(pilot, bound, "the flight", may_finish=(rec,))
         wall = time.perf_counter() - wall0
         if pilot.proc.returncode != 0:
             raise stack.failure(pilot, "did not complete the mission")
