@@ -27,7 +27,7 @@ from autopilot.gcs.link import EndpointConfig, GcsLink, default_endpoints
 from autopilot.gcs.link import parse_endpoint as parse_gcs_endpoint
 from autopilot.gcs.telemetry import loop_timing
 from autopilot.geodesy import DEFAULT_HOME, LocalTangentPlane, parse_home
-from autopilot.references import CircleReference, StepReference, Trajectory
+from autopilot.references import paper_case
 from autopilot.sim_link import StateDecoder
 from autopilot.sim_link_loop import FlightLoop, LinkRunner, LockstepRunner, RealtimeRunner, warm_up
 from autopilot.sim_link_messages import AUTOPILOT_COMPID, AUTOPILOT_SYSID
@@ -36,15 +36,6 @@ from autopilot.transport import MavlinkPort, open_link, parse_endpoint, pin_to_c
 PROG = "octo-autopilot"
 DEFAULT_SIM = "tcp:127.0.0.1:4560"
 DEMOS = ("step", "circle")
-
-
-def demo_trajectory(case: str) -> Trajectory:
-    """The paper's reference for a demo case (Case 1 step, Case 2 circle)."""
-    if case == "step":
-        return StepReference()
-    if case == "circle":
-        return CircleReference()
-    raise ValueError(f"unknown demo {case!r}; choose from {DEMOS}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -140,7 +131,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{PROG}: {text}", file=sys.stderr, flush=True)
 
     warm_up(controller)
-    trajectory = demo_trajectory(args.demo) if args.demo else None
+    trajectory = paper_case(args.demo) if args.demo else None
     ltp = LocalTangentPlane(home)
     commander = Commander(controller, ltp) if args.gcs_link and not args.demo else None
     loop = FlightLoop(airframe, controller, args.rate, trajectory, record=args.log is not None,

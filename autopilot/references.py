@@ -108,3 +108,15 @@ class HoldReference:
 
     def at(self, t: float) -> Reference:
         return Reference(position=np.array(self.position, dtype=float), yaw=self.yaw)
+
+
+PAPER_CASES = ("step", "circle")
+
+
+def paper_case(case: str) -> Trajectory:
+    """The paper's reference for a case name: Case 1 "step", Case 2 "circle"."""
+    if case == "step":
+        return StepReference()
+    if case == "circle":
+        return CircleReference()
+    raise ValueError(f"unknown case {case!r}; choose from {PAPER_CASES}")

@@ -14,7 +14,7 @@ import numpy as np
 
 from autopilot.absmc import AbsmcController
 from autopilot.airframe import Airframe, load_airframe
-from autopilot.references import CircleReference, StepReference, Trajectory, sample_trajectory
+from autopilot.references import Trajectory, paper_case, sample_trajectory
 from autopilot.state import euler_from_quaternions
 from sitl.plant import Plant
 
@@ -62,15 +62,6 @@ class RunResult:
     airframe: Airframe = field(repr=False)
 
 
-def trajectory_for(case: str) -> Trajectory:
-    """The paper's reference for a case name."""
-    if case == "step":
-        return StepReference()
-    if case == "circle":
-        return CircleReference()
-    raise ValueError(f"unknown case {case!r}; choose from {CASES}")
-
-
 def _warm_up(airframe: Airframe, cfg: RunConfig) -> None:
     """Load (or compile, on a fresh install) the kernels before the clock starts."""
     plant = Plant(airframe, profile=cfg.profile)
@@ -93,7 +84,7 @@ def run_in_process(cfg: RunConfig, progress: Callable[[float, float], None] | No
                   rate_hz=cfg.plant_rate_hz)
     ctl = AbsmcController(airframe, gains=cfg.gains, rate_hz=cfg.control_rate_hz,
                           adapt=cfg.adapt, epsilon=cfg.epsilon)
-    traj = trajectory or trajectory_for(cfg.case)
+    traj = trajectory or paper_case(cfg.case)
     duration = cfg.resolved_duration()
     dt_c = 1.0 / cfg.control_rate_hz
     n_ticks = int(round(duration * cfg.control_rate_hz)) + 1

@@ -180,7 +180,7 @@ def sitl_argv(cfg: HilConfig, listen: str, sensor_rate: float) -> list[str]:
 def truth_rms(plant_csv: Path, case: str, t0: float, duration: float, window_start: float) -> float | None:
     """RMS 3-D error of the plant's truth against the reference at the same simulated time
     (flight time = plant time - t0), over [window_start, duration] of flight time."""
-    from autopilot.main import demo_trajectory
+    from autopilot.references import paper_case
     from autopilot.references import sample_trajectory
 
     if not plant_csv.exists():
@@ -192,7 +192,7 @@ def truth_rms(plant_csv: Path, case: str, t0: float, duration: float, window_sta
     m = (t >= window_start) & (t <= duration)
     if not m.any():
         return None
-    ref = sample_trajectory(demo_trajectory(case), t[m])
+    ref = sample_trajectory(paper_case(case), t[m])
     err2 = (ref[:, 0] - data["x"][m]) ** 2 + (ref[:, 1] - data["y"][m]) ** 2 + (ref[:, 2] - data["z"][m]) ** 2
     return math.sqrt(float(np.mean(err2)))
 
