@@ -29,9 +29,12 @@ Real time (`--realtime [--speed F]`): physics steps are paced by the monotonic c
 Simulated time starts with the first autopilot; when the autopilot goes away the motors stop
 (an ESC losing its signal) and the vehicle falls, as hardware would. When the plant falls
 behind the clock (its process was not scheduled) it catches up, stepping back to back with
-the command it has and sending each step's state, so simulated time stays wall time and the
-autopilot meets the gap as a real vehicle would meet a stall of its flight computer; gaps
-are counted (`caught_up=`). A gap longer than `--max-lag-ms` (100 ms) is not caught up:
+the command it has, so simulated time stays wall time and the autopilot meets the gap as a
+real vehicle would meet a stall of its flight computer; gaps are counted (`caught_up=`).
+Of the steps caught up on, only the newest sends its state snapshots (ODOMETRY,
+HIL_STATE_QUATERNION, ESC_STATUS): the older ones are superseded before they could arrive,
+and on a serial line they would only queue behind each other and delay the newest by tens
+of milliseconds. Streams a receiver integrates (HIL_SENSOR, HIL_GPS) go out for every step. A gap longer than `--max-lag-ms` (100 ms) is not caught up:
 simulated time slips by it, as Gazebo's does when it cannot keep up, rather than flying that
 long on a command nobody could update and then queueing the gap's states on the link. A
 small `--max-lag-ms` makes the simulated world stand still whenever its simulator does (a
@@ -162,6 +165,11 @@ class SessionCounters:
     slipped_s: float = 0.0  # ... and their total wall time
     catch_ups: int = 0  # real time: gaps of more than two physics steps caught up on
     max_catch_up_s: float = 0.0  # ... the longest
+    superseded: int = 0  # real time: state snapshots of caught-up steps not sent (a newer one went)
+
+
+# Real time, catching up: state snapshots a newer step replaces before they could be used.
+SUPERSEDED_WHEN_LATE = frozenset({MSG_ID_ODOMETRY, MSG_ID_HIL_STATE_QUATERNION, MSG_ID_ESC_STATUS})
 
 
 @dataclass(frozen=True)
@@ -504,6 +512,7 @@ class SimulatorServer:
         return (f"t={t:.3f} s rtf={rtf:.2f}x in={lc.messages_in} out={lc.messages_out} "
                 f"answers={c.answers} stale={c.stale_answers} rejected={c.rejected_commands} "
                 f"resends={c.resends} caught_up={c.catch_ups}/max {c.max_catch_up_s * 1e3:.0f} ms "
+                f"superseded={c.superseded} "
                 f"slipped={c.slipped_s:.3f}s/{c.slips} "
                 f"dropped={lc.send_dropped} garbage={lc.garbage_bytes}B "
                 f"bad_crc={lc.bad_crc} bad_frames={lc.bad_frames} unknown={lc.unknown} "
@@ -575,12 +584,20 @@ class SimulatorServer:
                     s.counters.max_catch_up_s = max(s.counters.max_catch_up_s, lag)
                 catching_up = lag > 2 * step_s
                 steps = 0
+                newest: list[mavlink.MAVLink_message] | None = None
                 while now >= next_step and steps < 10 * s.n_sub:  # then read the link again
                     if s.step_realtime() and s.streaming:
-                        self._send_pending(now)
+                        if newest is not None:  # caught up past it: its snapshots are superseded
+                            kept = [m for m in newest if m.get_msgId() not in SUPERSEDED_WHEN_LATE]
+                            s.counters.superseded += len(newest) - len(kept)
+                            if kept:
+                                self.port.send(*kept)
+                        newest = s.pending_batch()
                         self._log_step()
                     next_step += step_s
                     steps += 1
+                if newest is not None:
+                    self._send_pending(now)
                 timeout = max(0.0, next_step - time.monotonic())
             else:
                 timeout = 0.05

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import select
 import signal
 import struct
@@ -259,9 +260,38 @@ def test_realtime_paces_by_the_wall_clock_and_holds_the_command(tmp_path):
             sim_span = (states[-1].time_usec - states[0].time_usec) / 1e6
             assert 0.8 < sim_span < 1.1  # ~1 s of simulated time in ~1 s of wall time, no answers needed
             steps = np.diff([m.time_usec for m in states])
-            assert np.all(steps == 2000)  # every sensor step sent, none skipped
+            assert np.all(steps > 0) and np.all(steps % 2000 == 0)  # sensor steps, in order
+            assert np.mean(steps == 2000) > 0.9  # nearly all sent (a machine stall is caught up on)
         finally:
             ap.close()
+
+
+def test_realtime_catch_up_sends_only_the_newest_state(tmp_path):
+    """Stop the plant process for 60 ms: it catches up on the gap, sends the newest ODOMETRY
+    of it (not the 30 stale ones that would queue on a serial line) and every HIL_GPS."""
+    err = tmp_path / "sitl.err"
+    # --max-lag-ms 1000: however long this machine stretches the stop, it is caught up, not slipped
+    with running(sitl_argv("--realtime", "--max-lag-ms", "1000"), err) as (proc, where):
+        ap = FakeAutopilot(port_of(where))
+        try:
+            ap.heartbeat()
+            ap.next_state()
+            before = ap.collect(0.3)
+            os.kill(proc.pid, signal.SIGSTOP)
+            time.sleep(0.06)
+            os.kill(proc.pid, signal.SIGCONT)
+            msgs = before + ap.collect(0.5)
+        finally:
+            ap.close()
+    odometry = np.array([m.time_usec for m in msgs if m.get_type() == "ODOMETRY"])
+    gps = np.array([m.time_usec for m in msgs if m.get_type() == "HIL_GPS"])
+    steps = np.diff(odometry)
+    assert np.all(steps > 0) and np.all(steps % 2000 == 0)
+    skipped = steps[steps > 2000]  # the gap, caught up in passes of 20 steps (it reads the link between)
+    assert skipped.sum() >= 40_000 and skipped.max() <= 20_000, steps
+    assert len(gps) >= 6 and np.all(np.diff(gps) == 100_000)  # HIL_GPS: none superseded
+    superseded = [int(x) for x in re.findall(r"superseded=([0-9]+)", err.read_text())]
+    assert superseded and superseded[-1] >= (skipped // 2000 - 1).sum(), err.read_text()
 
 
 def test_udp_and_serial_links(tmp_path):
