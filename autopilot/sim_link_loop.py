@@ -210,9 +210,11 @@ class FlightLoop:
         self.last_good_state: VehicleState | None = None
         self.last_motors = np.zeros(airframe.n_rotors)
         self.failsafe = False
+        self._unfinished: tuple | None = None  # a deferred tick's bookkeeping (control(defer=True))
 
     def restart(self) -> None:
         """A new flight (the simulator restarted): fresh controller, reference time from the next state."""
+        self.finish_tick()
         self.controller.reset()
         self.t0 = self.t_last_control = self.t_last_good = None
         self.t_flight = 0.0
@@ -245,9 +247,14 @@ class FlightLoop:
         return self.t_flight
 
     def control(self, t: float, state: VehicleState, compute_start: float | None = None,
-                t_sim: float | None = None) -> TickResult:
+                t_sim: float | None = None, defer: bool = False) -> TickResult:
         """One tick with a good state. t: loop clock (time steps, failsafe timing); t_sim: the
-        simulated time the state stands for (reference and record; default t)."""
+        simulated time the state stands for (reference and record; default t).
+
+        With `defer` the tick's bookkeeping (the Commander's on_tick, the record, the loop
+        statistics) waits for `finish_tick()`, so that a runner sends the answer first: in
+        lockstep the simulator steps while this process does it."""
+        self.finish_tick()
         wall0 = time.perf_counter() if compute_start is None else compute_start
         t_rel = self._flight_time(t if t_sim is None else t_sim, wall0)
         if self.t_last_control is None:
@@ -259,20 +266,32 @@ class FlightLoop:
         ctl = self.controller
         status = ctl.update_array(meas, ref, dt) if dt > 0 else STATUS_BAD_STATE
         motors = ctl.out[self._motor].copy() if self.armed else np.zeros(self.airframe.n_rotors)
-        if self.commander is not None:
-            self.commander.on_tick(t_rel, state, ctl.out, status)
         self.t_last_control = t
         self.t_last_good = t
         self.last_good_state = state
         self.last_motors = motors
         self.failsafe = False
-        if self.recorder is not None:
-            self.recorder.add(t_rel, meas, ref, ctl.out, state.rotor_speeds, state.landed, status)
-        self.stats.tick(t, time.perf_counter() - wall0)
+        self._unfinished = (t, t_rel, state, meas, ref, status, time.perf_counter() - wall0)
+        if not defer:
+            self.finish_tick()
         return TickResult(motors, status, False)
+
+    def finish_tick(self) -> None:
+        """The bookkeeping of the last `control` tick, if it is still to do (see `defer`)."""
+        if self._unfinished is None:
+            return
+        t, t_rel, state, meas, ref, status, compute_s = self._unfinished
+        self._unfinished = None
+        out = self.controller.out  # still this tick's: the controller has not run since
+        if self.commander is not None:
+            self.commander.on_tick(t_rel, state, out, status)
+        if self.recorder is not None:
+            self.recorder.add(t_rel, meas, ref, out, state.rotor_speeds, state.landed, status)
+        self.stats.tick(t, compute_s)
 
     def no_state(self, t: float, compute_start: float | None = None, t_sim: float | None = None) -> TickResult:
         """One tick without a good state (rejected or stale): the declared failsafe output."""
+        self.finish_tick()
         wall0 = time.perf_counter() if compute_start is None else compute_start
         if not self.armed:
             motors = np.zeros(self.airframe.n_rotors)
@@ -423,8 +442,9 @@ class LockstepRunner(LinkRunner):
                 missing = max(0, int(round((t - loop.t_last_control) / loop.nominal_dt)) - 1)
         loop.stats.state_received(missing)
         assert sample.state is not None
-        result = loop.control(t, sample.state, wall0)
+        result = loop.control(t, sample.state, wall0, defer=True)
         self._answer(sample.time_usec, result)
+        loop.finish_tick()  # the simulator is stepping meanwhile
         self._trim_streams(sample)
         if self._done(loop.t_flight):
             self.finished = True
@@ -542,8 +562,9 @@ class RealtimeRunner(LinkRunner):
                 result = loop.no_state(t, wall0, t_sim)
             else:
                 assert latest.state is not None
-                result = loop.control(t, latest.state, wall0, t_sim)
+                result = loop.control(t, latest.state, wall0, t_sim, defer=True)
             self.port.send(actuator_controls(latest.time_usec, result.motors, loop.armed, lockstep=False))
+            loop.finish_tick()
             self.between_ticks()  # in the slack before the next deadline
             if self._done(loop.t_flight):
                 self.finished = True

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import struct
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -61,7 +62,7 @@ class MAVLink_esc_status_message(mavlink.MAVLink_message):
     native_format = bytearray(b"<QiffB")
     orders = [4, 0, 1, 2, 3]
     lengths = [1, 4, 4, 4, 1]
-    array_lengths = [0, 0, 4, 4, 4]
+    array_lengths = [0, 4, 4, 4, 0]  # wire order, as pymavlink's generated classes have it
     crc_extra = 10
     unpacker = struct.Struct("<Q4i4f4fB")
     instance_field = None
@@ -94,9 +95,75 @@ def register_esc_status() -> None:
 register_esc_status()
 
 
+@dataclass(frozen=True)
+class _DecodePlan:
+    """How one message type's payload tuple maps onto its constructor's arguments, worked out once.
+
+    pymavlink's generic `decode` recomputes this for every message it decodes (an offset sum
+    per array field), which made it about half of the lockstep exchange's decoding time.
+    """
+
+    msg_class: type
+    unpacker: struct.Struct
+    crc_extra: int
+    fields: tuple[tuple[int, int, bool], ...]  # per constructor argument: (first tuple index, array length, is text)
+
+    @classmethod
+    def of(cls, msg_class: type) -> "_DecodePlan":
+        lengths, fields = msg_class.lengths, []
+        for i, order in enumerate(msg_class.orders):
+            is_text = msg_class.fieldtypes[i] == "char"
+            fields.append((sum(lengths[:order]), 1 if is_text else lengths[order], is_text))
+        return cls(msg_class, msg_class.unpacker, msg_class.crc_extra, tuple(fields))
+
+
+class LinkCodec(mavlink.MAVLink):
+    """pymavlink's MAVLink 2 codec with a faster `decode` for unsigned MAVLink 2 frames.
+
+    Same checks (length, CRC with CRC_EXTRA), same message objects (fields, `_header`,
+    `_msgbuf`, `_payload`, `_crc`) as pymavlink's own decode: tests compare the two on every
+    message type of the dialect. Anything else (MAVLink 1, signed frames, signing enabled,
+    unknown ids, a frame that fails a check) goes to pymavlink's decode, which raises its
+    own errors; framing (`parse_char`) is pymavlink's throughout.
+    """
+
+    _plans: dict[int, _DecodePlan] = {}
+
+    def decode(self, msgbuf: bytearray) -> mavlink.MAVLink_message:
+        if (msgbuf[0] != mavlink.PROTOCOL_MARKER_V2 or msgbuf[2] != 0 or mavlink.mcrf4xx is None
+                or self.signing.secret_key is not None or len(msgbuf) != msgbuf[1] + 12):
+            return super().decode(msgbuf)
+        msg_id = msgbuf[7] | msgbuf[8] << 8 | msgbuf[9] << 16
+        plan = self._plans.get(msg_id)
+        if plan is None:
+            msg_class = mavlink.mavlink_map.get(msg_id)
+            if msg_class is None:
+                return super().decode(msgbuf)
+            plan = self._plans[msg_id] = _DecodePlan.of(msg_class)
+        crc = msgbuf[-2] | msgbuf[-1] << 8
+        if mavlink.mcrf4xx(bytes(msgbuf[1:-2]) + bytes((plan.crc_extra,)), 0xFFFF) != crc:
+            return super().decode(msgbuf)  # raises pymavlink's CRC error
+        payload = bytes(msgbuf[10:-2])
+        size = plan.unpacker.size
+        if len(payload) < size:  # MAVLink 2 trims trailing zero bytes
+            payload += bytes(size - len(payload))
+        t = plan.unpacker.unpack_from(payload)
+        args = [t[i] if n == 1 else list(t[i:i + n]) for i, n, _ in plan.fields]
+        for j, (_, _, is_text) in enumerate(plan.fields):
+            if is_text:
+                args[j] = args[j].rstrip(b"\x00")
+        m = plan.msg_class(*args)
+        m._signed = False
+        m._msgbuf = msgbuf
+        m._payload = msgbuf[6:-2]
+        m._crc = crc
+        m._header = mavlink.MAVLink_header(msg_id, 0, msgbuf[3], msgbuf[1], msgbuf[4], msgbuf[5], msgbuf[6])
+        return m
+
+
 def new_codec(src_system: int, src_component: int) -> mavlink.MAVLink:
     """A MAVLink 2 encoder/decoder that reports bad bytes as MAVLink_bad_data instead of raising."""
-    mav = mavlink.MAVLink(None, srcSystem=src_system, srcComponent=src_component)
+    mav = LinkCodec(None, srcSystem=src_system, srcComponent=src_component)
     mav.robust_parsing = True
     return mav
 

@@ -6,7 +6,9 @@
 2. One ABSMC step, `AbsmcController.update(state, ref)`: median and p99 over `--calls`
    calls after a warm-up, states and references along the circle. Target: <= 50 us median.
 3. The same circle over the simulator link in lockstep (`octo-sitl` + `octo-autopilot` as two
-   processes, plant 1 kHz, control 500 Hz, both pinned to CPU 0), `--link-runs` times.
+   processes, plant 1 kHz, control 500 Hz), `--link-runs` times, placed as `octo-sim demo`
+   places them (`gcs_tools.stack.lockstep_placement`: a core each, polling for the peer's
+   message, on a machine with two or more), then once more on one shared core for comparison.
    Target: >= 10x real time. `--link-runs 0` skips it.
 
 Run: python benchmarks/bench_inprocess.py [--json FILE]
@@ -16,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
 import statistics
 import sys
@@ -37,20 +40,26 @@ TARGET_LINK_RTF = 10.0
 
 
 def bench_link(runs: int) -> dict[str, Any]:
-    """Fly the circle over the lockstep link `runs` times; real-time factor of each flight."""
+    """Fly the circle over the lockstep link `runs` times as the demo places the processes, then
+    once on one shared core; real-time factor of each flight."""
     import tempfile
 
     from gcs_tools.over_link import run_over_link
+    from gcs_tools.stack import LockstepPlacement, lockstep_placement
 
-    results = []
-    for _ in range(runs):
+    def fly(placement: LockstepPlacement) -> dict[str, Any]:
         with tempfile.TemporaryDirectory() as tmp:
-            res = run_over_link(RunConfig(case="circle"), Path(tmp))
-        results.append({"sim_s": res.sim_seconds, "wall_s": res.wall_seconds,
-                        "real_time_factor": res.sim_seconds / res.wall_seconds})
+            res = run_over_link(RunConfig(case="circle"), Path(tmp), placement=placement)
+        return {"sim_s": res.sim_seconds, "wall_s": res.wall_seconds,
+                "real_time_factor": res.sim_seconds / res.wall_seconds}
+
+    placement = lockstep_placement()
+    results = [fly(placement) for _ in range(runs)]
+    cpu = min(os.sched_getaffinity(0))
+    shared = fly(LockstepPlacement(cpu, cpu, 0.0))
     rtfs = [r["real_time_factor"] for r in results]
-    return {"runs": results, "median_rtf": statistics.median(rtfs), "best_rtf": max(rtfs),
-            "target_rtf": TARGET_LINK_RTF}
+    return {"placement": placement.__dict__, "runs": results, "median_rtf": statistics.median(rtfs),
+            "best_rtf": max(rtfs), "target_rtf": TARGET_LINK_RTF, "shared_core": shared}
 
 
 def bench_inprocess(runs: int) -> dict[str, Any]:
@@ -118,11 +127,17 @@ def table(inproc: dict[str, Any], step: dict[str, Any], link: dict[str, Any] | N
         f"target <= {TARGET_STEP_US:g} us median: {step['target_over_median']:.2f} x faster than the target",
     ]
     if link is not None:
-        lines += ["", "circle over the lockstep simulator link, two processes (wall s from the autopilot's start)"]
+        p = link["placement"]
+        lines += ["", "circle over the lockstep simulator link, two processes (wall s of the autopilot's flight loop)",
+                  f"placement: octo-sitl on CPU {p['sitl_cpu']}, octo-autopilot on CPU {p['autopilot_cpu']}, "
+                  f"polling {p['spin_us']:g} us before sleeping"]
         for i, r in enumerate(link["runs"], start=1):
             lines.append(f"{i:>5} {r['wall_s']:>14.3f} {'':>15} {r['real_time_factor']:>16.1f}x")
         lines.append(f"median {link['median_rtf']:.1f}x, best {link['best_rtf']:.1f}x; target >= "
-                     f"{TARGET_LINK_RTF:g}x; in-process/link ratio {inproc['median_rtf'] / link['median_rtf']:.0f}")
+                     f"{TARGET_LINK_RTF:g}x: median is {link['median_rtf'] / TARGET_LINK_RTF:.2f} x the target; "
+                     f"in-process/link ratio {inproc['median_rtf'] / link['median_rtf']:.0f}")
+        sh = link["shared_core"]
+        lines.append(f"for comparison, both on one core, sleeping: {sh['wall_s']:.3f} s, {sh['real_time_factor']:.1f}x")
     return "\n".join(lines)
 
 

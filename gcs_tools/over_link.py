@@ -17,6 +17,7 @@ from pathlib import Path
 from autopilot.airframe import load_airframe
 from gcs_tools.inprocess import RunConfig, RunResult
 from gcs_tools.launcher import ChildFailed, ChildSpec, Stack, free_tcp_port
+from gcs_tools.stack import LockstepPlacement, lockstep_placement
 from gcs_tools.runs.timeseries import read_csv
 
 STATUS_TIME = re.compile(r"\bt=([0-9.]+) s\b")
@@ -30,8 +31,11 @@ def _cli(module: str) -> list[str]:
 
 
 def run_over_link(cfg: RunConfig, out_dir: Path, progress: Callable[[float, float], None] | None = None,
-                  realtime: bool = False, cpu: int | None = 0) -> RunResult:
-    """Fly `cfg` over the link; writes timeseries.csv and plant.csv into `out_dir`."""
+                  realtime: bool = False, placement: LockstepPlacement | None = None) -> RunResult:
+    """Fly `cfg` over the link; writes timeseries.csv and plant.csv into `out_dir`.
+
+    In lockstep the processes run where `placement` says (default: `lockstep_placement()`);
+    in real time wherever the OS puts them."""
     airframe = load_airframe(cfg.airframe_path)
     duration = cfg.resolved_duration()
     sensor_rate = cfg.control_rate_hz
@@ -42,7 +46,9 @@ def run_over_link(cfg: RunConfig, out_dir: Path, progress: Callable[[float, floa
         stale.unlink(missing_ok=True)
     port = free_tcp_port()
     common = [*(["--airframe", cfg.airframe_path] if cfg.airframe_path else [])]
-    pin = ["--cpu", str(cpu)] if cpu is not None and not realtime else []
+    if placement is None:
+        placement = lockstep_placement()
+    sitl_place, autopilot_place = ([], []) if realtime else (placement.sitl_args(), placement.autopilot_args())
     mode = ["--realtime"] if realtime else []
 
     def on_sitl_line(line: str) -> None:
@@ -54,13 +60,13 @@ def run_over_link(cfg: RunConfig, out_dir: Path, progress: Callable[[float, floa
         *_cli("sitl.server"), "--listen", f"tcpin:127.0.0.1:{port}", "--profile", cfg.profile,
         "--seed", str(cfg.seed), "--mass-scale", repr(cfg.mass_scale), "--rate", repr(cfg.plant_rate_hz),
         "--sensor-rate", repr(sensor_rate), "--log", str(plant_path), "--status-interval", "1",
-        *common, *pin, *mode], ready_tcp_port=port, on_line=on_sitl_line)
+        *common, *sitl_place, *mode], ready_tcp_port=port, on_line=on_sitl_line)
     autopilot = ChildSpec("octo-autopilot", [
         *_cli("autopilot.main"), "--sim", f"tcp:127.0.0.1:{port}", "--demo", cfg.case,
         "--duration", repr(duration), "--rate", repr(cfg.control_rate_hz), "--gains", cfg.gains,
         *(["--no-adapt"] if not cfg.adapt else []),
         *(["--epsilon", repr(cfg.epsilon)] if cfg.epsilon is not None else []),
-        "--log", str(ts_path), "--connect-timeout", "30", *common, *pin, *mode])
+        "--log", str(ts_path), "--connect-timeout", "30", *common, *autopilot_place, *mode])
 
     bound = START_BOUND_S + duration / (1.0 if realtime else MIN_LOCKSTEP_RTF) * (1.5 if realtime else 1.0)
     stack = Stack(echo=None)

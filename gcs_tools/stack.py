@@ -13,6 +13,7 @@ clashes with a stack that is already up).
 """
 from __future__ import annotations
 
+import os
 import socket
 import sys
 from dataclasses import dataclass, field
@@ -64,6 +65,44 @@ class StackPorts:
 
     def udp_ports(self) -> tuple[int, ...]:
         return (self.gcs_bind, self.api_bind, self.bridge_bind, self.bridge_remote)
+
+
+@dataclass(frozen=True)
+class LockstepPlacement:
+    """Where the two lockstep processes run and how they wait for each other's message.
+
+    The exchange alternates (the plant waits for the answer, the autopilot for the state), so
+    what costs is waking up: a loopback TCP round trip between two processes sleeping in
+    select() on separate cores takes ~90 us on these VMs, against ~8 us when they share one
+    core or the waiting one polls (measured with a bare ping-pong). Polling on a core each
+    also lets each process do its bookkeeping while the other computes.
+    """
+
+    sitl_cpu: int | None
+    autopilot_cpu: int | None
+    spin_us: float  # poll this long for the peer's message before sleeping (0: sleep at once)
+
+    def args(self, cpu: int | None) -> list[str]:
+        return [*(["--cpu", str(cpu)] if cpu is not None else []),
+                *(["--spin-us", repr(self.spin_us)] if self.spin_us > 0 else [])]
+
+    def sitl_args(self) -> list[str]:
+        return self.args(self.sitl_cpu)
+
+    def autopilot_args(self) -> list[str]:
+        return self.args(self.autopilot_cpu)
+
+
+LOCKSTEP_SPIN_US = 300.0  # longer than the peer's compute per exchange (~60 us), short of a stall
+
+
+def lockstep_placement(cpus: set[int] | None = None) -> LockstepPlacement:
+    """A core each, polling, when there are two (measured: 14.5-16x real time for the circle
+    against 9x on one shared core); otherwise one shared core, sleeping."""
+    cpus = sorted(os.sched_getaffinity(0) if cpus is None else cpus)
+    if len(cpus) >= 2:
+        return LockstepPlacement(cpus[0], cpus[1], LOCKSTEP_SPIN_US)
+    return LockstepPlacement(cpus[0] if cpus else None, cpus[0] if cpus else None, 0.0)
 
 
 @dataclass

@@ -495,12 +495,18 @@ class SimulatorServer:
         self._sent_at = now
         self._batch_sent = True
 
-    def _log_step(self) -> None:
-        """plant.csv row for the current step: truth at t_k and the command held from t_k."""
+    def _log_row(self) -> tuple[float, TruthRow, np.ndarray] | None:
+        """plant.csv row for the current step (truth at t_k, the command held from t_k), once per step."""
         s = self.session
-        if self.log is not None and self._logged_k != s.k and s.last_truth is not None:
-            self.log.write(seconds_from_time_usec(s.time_usec), s.last_truth, s.command)
-            self._logged_k = s.k
+        if self.log is None or self._logged_k == s.k or s.last_truth is None:
+            return None
+        self._logged_k = s.k
+        return seconds_from_time_usec(s.time_usec), s.last_truth, s.command
+
+    def _log_step(self) -> None:
+        row = self._log_row()
+        if row is not None and self.log is not None:
+            self.log.write(*row)
 
     def status_line(self) -> str:
         """Simulated time, real-time factor since the last line, traffic, errors, command age."""
@@ -554,9 +560,11 @@ class SimulatorServer:
             self._receive(0.05 if not s.streaming else min(0.05, self.options.resend_timeout_s),
                           self.options.spin_s if s.streaming else 0.0)
             if s.streaming and s.answered:
-                self._log_step()
+                logged = self._log_row()
                 s.advance()
-                self._batch_sent = False
+                self._send_pending(time.monotonic())  # the next state first: the autopilot waits for it
+                if logged is not None:
+                    self.log.write(*logged)
 
     def _run_realtime(self) -> None:
         s = self.session
