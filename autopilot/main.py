@@ -31,6 +31,7 @@ from autopilot.references import paper_case
 from autopilot.sim_link import StateDecoder
 from autopilot.sim_link_loop import FlightLoop, LinkRunner, LockstepRunner, RealtimeRunner, warm_up
 from autopilot.sim_link_messages import AUTOPILOT_COMPID, AUTOPILOT_SYSID
+from autopilot.timeseries import write_csv
 from autopilot.transport import MavlinkPort, open_link, parse_endpoint, pin_to_cpu
 
 PROG = "octo-autopilot"
@@ -184,9 +185,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def write_log(path: Path, loop: FlightLoop) -> None:
-    """Write the recorded flight in the time-series CSV format (gcs_tools.runs.timeseries)."""
-    from gcs_tools.runs.timeseries import write_csv
-
+    """Write the recorded flight in the time-series CSV format (autopilot.timeseries)."""
     assert loop.recorder is not None
     write_csv(path, loop.recorder.columns(loop.controller.layout))
     print(f"{PROG}: wrote {len(loop.recorder)} rows to {path}", file=sys.stderr, flush=True)

@@ -100,7 +100,7 @@ class Recorder:
         return len(self._rows)
 
     def columns(self, layout: dict[str, slice]) -> dict[str, np.ndarray]:
-        """TIMESERIES_COLUMNS then EXTRA_COLUMNS, named as gcs_tools.runs.timeseries names them."""
+        """TIMESERIES_COLUMNS then EXTRA_COLUMNS, named as autopilot.timeseries names them."""
         n = self.n
         a = self._rows.values
         meas, ref = a[:, 1:14], a[:, 14:26]

@@ -686,9 +686,9 @@ def cmd_watch(args: argparse.Namespace) -> int:
 
 
 def cmd_record(args: argparse.Namespace) -> int:
+    from autopilot.timeseries import read_csv, write_csv
     from gcs_tools.runs.figures import make_figures
     from gcs_tools.runs.metrics import compute_metrics, write_metrics
-    from gcs_tools.runs.timeseries import read_csv, write_csv
     try:
         airframe = load_airframe(args.airframe)
     except AirframeError as exc:
@@ -745,8 +745,8 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
+    from autopilot.timeseries import TimeseriesError
     from gcs_tools.runs.figures import make_figures
-    from gcs_tools.runs.timeseries import TimeseriesError
     d = Path(args.dir)
     csv_path = d / "timeseries.csv"
     if not csv_path.is_file():

@@ -15,10 +15,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 from autopilot.airframe import load_airframe
+from autopilot.timeseries import read_csv
 from gcs_tools.inprocess import RunConfig, RunResult
 from gcs_tools.launcher import ChildFailed, ChildSpec, Stack, free_tcp_port
 from gcs_tools.stack import LockstepPlacement, lockstep_placement
-from gcs_tools.runs.timeseries import read_csv
 
 STATUS_TIME = re.compile(r"\bt=([0-9.]+) s\b")
 FLEW = re.compile(r"flew ([0-9.]+) s at ([0-9.]+)x real time")

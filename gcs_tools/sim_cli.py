@@ -24,9 +24,9 @@ from typing import Any, TextIO
 
 from autopilot.airframe import AirframeError, load_airframe
 from autopilot.gains import PRESETS
+from autopilot.timeseries import read_csv, write_csv
 from gcs_tools.runs.figures import make_figures
 from gcs_tools.runs.metrics import CHANNELS, compute_metrics, write_metrics
-from gcs_tools.runs.timeseries import read_csv, write_csv
 
 PROG = "octo-sim"
 CASES = ("step", "circle")

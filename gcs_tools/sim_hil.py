@@ -201,7 +201,7 @@ def run_hil(cfg: HilConfig, out_dir: Path, out: TextIO = sys.stderr) -> dict:
     """Fly the case over an emulated serial line; returns the rehearsal report (also printed)."""
     from autopilot.airframe import load_airframe
     from gcs_tools.runs.metrics import DEFAULT_SETTLE_WINDOW_S, compute_metrics
-    from gcs_tools.runs.timeseries import read_csv
+    from autopilot.timeseries import read_csv
 
     sensor_rate = choose_sensor_rate(cfg)
     budget = cfg.budget(sensor_rate)

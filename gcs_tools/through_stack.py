@@ -15,10 +15,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 from autopilot.airframe import load_airframe
+from autopilot.timeseries import read_csv
 from gcs_tools.inprocess import RunConfig, RunResult
 from gcs_tools.launcher import ChildFailed, ChildSpec, Stack
 from gcs_tools.over_link import STATUS_TIME
-from gcs_tools.runs.timeseries import read_csv
 from gcs_tools.stack import StackConfig, StackPorts, specs, zenoh_options
 
 CIRCLE_PERIOD_S = 10.0

@@ -1,8 +1,6 @@
 """octo-autopilot: its loop logic and failsafe, and the process against a scripted simulator."""
 from __future__ import annotations
 
-import signal
-import socket
 import subprocess
 import sys
 import time
@@ -21,6 +19,7 @@ from autopilot.sim_link_messages import MSG_ID_HIL_SENSOR, MSG_ID_HIL_STATE_QUAT
 from autopilot.state import VehicleState
 from autopilot.transport import MavlinkPort, TcpServerLink
 from sitl import hil_messages as hil
+from processes import free_port, stop
 
 absmc = pytest.importorskip("autopilot.absmc")
 
@@ -120,27 +119,10 @@ def test_loop_stats_summary():
 
 # --- the process against a scripted simulator ----------------------------------------------
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def start_autopilot(tmp_path: Path, *args: str) -> subprocess.Popen:
     err = (tmp_path / "autopilot.err").open("w")
     return subprocess.Popen([sys.executable, "-m", "autopilot.main", *args], stdout=subprocess.DEVNULL,
                             stderr=err, cwd=tmp_path)
-
-
-def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM) -> int:
-    if proc.poll() is None:
-        proc.send_signal(sig)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=10)
-    return proc.returncode
 
 
 class FakeSimulator:

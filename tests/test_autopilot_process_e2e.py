@@ -16,10 +16,11 @@ import pytest
 pytest.importorskip("sitl.plant")
 pytest.importorskip("autopilot.absmc")
 
+from autopilot.timeseries import read_csv  # noqa: E402
 from gcs_tools.inprocess import RunConfig, run_in_process  # noqa: E402
 from gcs_tools.runs.metrics import compute_metrics  # noqa: E402
-from gcs_tools.runs.timeseries import read_csv  # noqa: E402
-from test_sitl_process import running, stop  # noqa: E402
+from processes import stop  # noqa: E402
+from test_sitl_process import running  # noqa: E402
 
 CPU = str(min(os.sched_getaffinity(0)))  # lockstep alternates: one CPU for both is fastest
 FLIGHT_TIMEOUT_S = 240.0

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from gcs_tools.runs.timeseries import TIMESERIES_COLUMNS, read_csv
+from autopilot.timeseries import TIMESERIES_COLUMNS, read_csv
 
 
 @pytest.mark.timeout(240)

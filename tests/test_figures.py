@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
+from autopilot.timeseries import TimeseriesError, write_csv
 from gcs_tools.runs.figures import DPI, decimate, make_figures
-from gcs_tools.runs.timeseries import TimeseriesError, write_csv
 from synthetic_flight import synthetic_columns
 
 EXPECTED = {

@@ -25,14 +25,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.gcs.mission import MAV_CMD_OCTO_CIRCLE
 from autopilot.references import CircleReference
+from processes import free_port
 
 M = mavlink
-
-
-def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Stack:

@@ -18,16 +18,11 @@ from gcs_tools import gcs_cli
 from gcs_tools import missions as ms
 from gcs_tools import vehicle as vh
 from gcs_tools.telemetry_schema import px4_mode
+from processes import free_port
 
 pytestmark = pytest.mark.timeout(60)
 REREQUEST_S = 0.2
 AUTO_LOITER, AUTO_MISSION = px4_mode(4, 3), px4_mode(4, 4)
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @dataclass
@@ -483,7 +478,7 @@ def test_command_state_machine_waits_while_in_progress() -> None:
 
 @pytest.fixture
 def fake_for_cli() -> Iterator[tuple[int, callable]]:
-    port = free_udp_port()
+    port = free_port(socket.SOCK_DGRAM)
     fakes: list[FakeAutopilot] = []
 
     def start(cfg: FakeConfig | None = None) -> FakeAutopilot:
@@ -565,7 +560,7 @@ def test_octo_gcs_fly_refuses_mission_options_with_a_file(tmp_path, capsys) -> N
 
 
 def test_octo_gcs_without_vehicle_fails_in_bounded_time(capsys) -> None:
-    port = free_udp_port()
+    port = free_port(socket.SOCK_DGRAM)
     t0 = time.monotonic()
     assert gcs_cli.main(["clear", "--connect", f"udpin:127.0.0.1:{port}", "--heartbeat-timeout", "0.3"]) == 1
     assert time.monotonic() - t0 < 2.0

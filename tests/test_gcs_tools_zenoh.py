@@ -18,11 +18,11 @@ import pytest
 import zenoh
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot.timeseries import EXTRA_COLUMNS, TIMESERIES_COLUMNS, read_csv, write_csv
 from gcs_tools import gcs_cli
 from gcs_tools import telemetry_schema as schema
 from gcs_tools.recorder import Recorder, guess_case
 from gcs_tools.runs.metrics import compute_metrics
-from gcs_tools.runs.timeseries import EXTRA_COLUMNS, TIMESERIES_COLUMNS, read_csv, write_csv
 from gcs_tools.vehicle import open_mavlink
 from gcs_tools.zenoh_bridge import TelemetryBridge, open_session, run_bridge, zenoh_config
 
@@ -549,10 +549,11 @@ def test_octo_gcs_record_without_data_fails_cleanly(net: Net, tmp_path: Path, ca
 
 
 def test_octo_gcs_fly_bridge_publishes_while_flying(net: Net, capsys) -> None:
-    from test_gcs_tools_vehicle import FakeAutopilot, free_udp_port
+    from processes import free_port
+    from test_gcs_tools_vehicle import FakeAutopilot
     got = Collector()
     sub = net.hub.declare_subscriber("octo/**", got)
-    port = free_udp_port()
+    port = free_port(socket.SOCK_DGRAM)
     with FakeAutopilot(port):
         code = gcs_cli.main(["fly", "circle", "--bridge", "--connect", f"udpin:127.0.0.1:{port}", "--timeout", "20",
                              *_zenoh_args(net)])

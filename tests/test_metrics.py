@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
+from autopilot.timeseries import TIMESERIES_COLUMNS
 from gcs_tools.runs.metrics import compute_metrics, write_metrics
-from gcs_tools.runs.timeseries import TIMESERIES_COLUMNS
 
 DT = 1e-3
 T_MAX = 9.8

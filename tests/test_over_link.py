@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from autopilot.timeseries import TIMESERIES_COLUMNS, read_csv
 from gcs_tools.inprocess import RunConfig, run_in_process
 from gcs_tools.launcher import ChildFailed
 from gcs_tools.over_link import run_over_link
-from gcs_tools.runs.timeseries import TIMESERIES_COLUMNS, read_csv
 
 
 def test_demo_over_the_link_writes_the_in_process_artefacts_and_matches(tmp_path: Path) -> None:

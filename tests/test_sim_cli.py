@@ -5,17 +5,16 @@ import io
 import json
 import re
 import sys
-import types
-from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from autopilot.airframe import DEFAULT_AIRFRAME, Airframe, load_airframe
-from gcs_tools import sim_cli
-from gcs_tools.runs.timeseries import read_csv
+from autopilot.airframe import DEFAULT_AIRFRAME, load_airframe
+from autopilot.timeseries import read_csv
+from gcs_tools import inprocess, sim_cli
+from gcs_tools.inprocess import RunConfig, RunResult
 from synthetic_flight import synthetic_columns
 
 OPTIONS = ["--in-process", "--out", "--profile", "--gains", "--no-adapt", "--epsilon", "--mass-scale",
@@ -23,49 +22,20 @@ OPTIONS = ["--in-process", "--out", "--profile", "--gains", "--no-adapt", "--eps
 DEFAULT_TEXT = resources.files("autopilot").joinpath("airframes", DEFAULT_AIRFRAME).read_text()
 
 
-@dataclass
-class FakeRunConfig:
-    """Same fields and defaults as gcs_tools.inprocess.RunConfig."""
-
-    case: str
-    profile: str = "ideal"
-    gains: str = "default"
-    adapt: bool = True
-    epsilon: float | None = None
-    mass_scale: float = 1.0
-    seed: int = 0
-    duration: float | None = None
-    plant_rate_hz: float = 1000.0
-    control_rate_hz: float = 500.0
-    airframe_path: str | None = None
-
-
-@dataclass
-class FakeRunResult:
-    config: FakeRunConfig
-    columns: dict[str, np.ndarray]
-    sim_seconds: float
-    wall_seconds: float
-    airframe: Airframe
-
-
 @pytest.fixture
-def flights(monkeypatch: pytest.MonkeyPatch) -> list[FakeRunConfig]:
-    """Replace gcs_tools.inprocess with a fake that 'flies' a synthetic run; returns the configs flown."""
-    flown: list[FakeRunConfig] = []
+def flights(monkeypatch: pytest.MonkeyPatch) -> list[RunConfig]:
+    """Make gcs_tools.inprocess 'fly' a synthetic run instead; returns the configs flown."""
+    flown: list[RunConfig] = []
 
-    def run_in_process(cfg: FakeRunConfig, progress=None) -> FakeRunResult:
+    def run_in_process(cfg: RunConfig, progress=None) -> RunResult:
         flown.append(cfg)
         if progress is not None:
             progress(0.0, cfg.duration)
             progress(cfg.duration, cfg.duration)
         columns = synthetic_columns(cfg.case, duration=cfg.duration, dt=1.0 / cfg.control_rate_hz)
-        return FakeRunResult(cfg, columns, cfg.duration, 0.1, load_airframe(cfg.airframe_path))
+        return RunResult(cfg, columns, cfg.duration, 0.1, load_airframe(cfg.airframe_path))
 
-    fake = types.ModuleType("gcs_tools.inprocess")
-    fake.RunConfig = FakeRunConfig
-    fake.run_in_process = run_in_process
-    monkeypatch.setitem(sys.modules, "gcs_tools.inprocess", fake)
+    monkeypatch.setattr(inprocess, "run_in_process", run_in_process)
     return flown
 
 

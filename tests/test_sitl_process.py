@@ -27,6 +27,7 @@ pytest.importorskip("sitl.plant")
 from autopilot.sim_link import actuator_controls  # noqa: E402
 from autopilot.sim_link_messages import encode, new_codec  # noqa: E402
 from autopilot.transport import ByteLink, MavlinkPort, TcpClientLink, UdpLink  # noqa: E402
+from processes import stop  # noqa: E402
 
 WAIT_S = 20.0
 
@@ -44,18 +45,6 @@ def running(argv: list[str], stderr_path: Path) -> Iterator[tuple[subprocess.Pop
         yield proc, line.split("listening on ")[1].split()[0]
     finally:
         stop(proc)
-
-
-def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM) -> int:
-    """Signal, wait (bounded), kill if needed; returns the exit code."""
-    if proc.poll() is None:
-        proc.send_signal(sig)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=10)
-    return proc.returncode
 
 
 def sitl_argv(*args: str) -> list[str]:

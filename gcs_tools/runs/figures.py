@@ -16,8 +16,8 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from autopilot.timeseries import read_csv
 from gcs_tools.runs.metrics import wrap_angle
-from gcs_tools.runs.timeseries import read_csv
 
 DPI = 120
 MAX_POINTS = 2000  # per plotted line
