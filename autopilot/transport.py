@@ -381,9 +381,11 @@ class SerialLink(ByteLink):
 def pin_to_cpu(cpu: int) -> None:
     """Run this process on one CPU only (Linux).
 
-    In lockstep the two processes strictly alternate, so they lose nothing by sharing a CPU,
-    and each wake-up then stays on that CPU: on a virtual machine a wake-up sent to another
-    CPU is an inter-processor interrupt, measured here at ~35 us, twice per exchange.
+    In lockstep the two processes strictly alternate. Sharing one CPU keeps each wake-up on
+    that CPU: on a virtual machine a wake-up sent to another CPU is an inter-processor
+    interrupt, measured here at ~35-45 us, twice per exchange. A CPU each with polling
+    (`--spin-us`) avoids the wake-ups instead and lets each process's bookkeeping overlap
+    the other's compute (gcs_tools.stack.lockstep_placement).
     """
     if not hasattr(os, "sched_setaffinity"):
         raise OSError("CPU pinning needs Linux (os.sched_setaffinity)")

@@ -125,7 +125,8 @@ class StackConfig:
     zenoh_multicast: bool = True
     autopilot_log: str | None = None
     plant_log: str | None = None
-    cpu: int | None = None  # lockstep: both on one CPU (the exchange alternates anyway)
+    cpu: int | None = None  # lockstep: octo-sitl and octo-autopilot on this CPU, sleeping (the other
+                            # CPUs stay for the bridge and the scripts: polling would starve them)
 
     @property
     def sysid(self) -> int:
