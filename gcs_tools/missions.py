@@ -6,9 +6,9 @@ params and z are float32 as on the wire, NaN (or INT32_MAX in x/y) meaning "unse
 
 The project's own trajectory items (MAV_CMD_USER range, declared here and in docs/MISSIONS.md):
 
-- OCTO_STEP (31010), the paper's Case 1: the reference jumps at once to (x, y, z) with yaw
+- OCTO_STEP (31000), the paper's Case 1: the reference jumps at once to (x, y, z) with yaw
   param4 (degrees); the item completes after holding param1 seconds.
-- OCTO_CIRCLE (31011), the paper's Case 2: centre (x, y), altitude from z, param1 radius m,
+- OCTO_CIRCLE (31001), the paper's Case 2: centre (x, y), altitude from z, param1 radius m,
   param2 period s, param3 turns, param4 yaw deg; from the item's start,
   north = cx + r sin(2 pi t / P), east = cy + r cos(2 pi t / P).
 
@@ -38,8 +38,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.geodesy import DEFAULT_HOME, Home, LocalTangentPlane
 
-OCTO_STEP = 31010
-OCTO_CIRCLE = 31011
+OCTO_STEP = mavlink.MAV_CMD_WAYPOINT_USER_1  # 31000
+OCTO_CIRCLE = mavlink.MAV_CMD_WAYPOINT_USER_2  # 31001
 PROJECT_COMMANDS: dict[int, str] = {OCTO_STEP: "OCTO_STEP", OCTO_CIRCLE: "OCTO_CIRCLE"}
 
 INT32_MAX = 2**31 - 1

@@ -128,7 +128,7 @@ def test_wpl_text_is_what_ardupilot_tools_write(tmp_path: Path) -> None:
     assert path.read_text().split("\n") == [
         "QGC WPL 110",
         "0\t1\t0\t16\t0\t0\t0\t0\t47.3977420\t8.5455940\t488\t1",
-        "1\t1\t1\t31011\t0.25\t10\t4\t0\t0.0000\t0.0000\t-5\t1",
+        "1\t1\t1\t31001\t0.25\t10\t4\t0\t0.0000\t0.0000\t-5\t1",
         "2\t0\t1\t21\t0\t0\t0\t0\t0.0000\t0.2500\t0\t1",
         "",
     ]
@@ -158,6 +158,24 @@ def test_other_tools_send_the_same_wire_values_from_a_flavoured_file(tmp_path: P
     for wp, it in zip(wps, items):
         if it.x != ms.INT32_MAX:
             assert to_wire(wp) == (it.x, it.y), it.describe()
+
+
+def test_one_global_file_gives_mavproxy_and_qgc_the_same_paper_items(tmp_path: Path) -> None:
+    """OCTO_STEP/OCTO_CIRCLE are MAV_CMD_WAYPOINT_USER_1/2, items with a location, so MAVProxy
+    scales their x/y as QGroundControl does: one global-frame file serves both (MAVProxy exactly,
+    QGroundControl, which rounds the half unit the file adds for MAVProxy's truncation, to 1e-7 deg)."""
+    assert ms.OCTO_STEP == mavlink.MAV_CMD_WAYPOINT_USER_1 and ms.OCTO_CIRCLE == mavlink.MAV_CMD_WAYPOINT_USER_2
+    assert ms.has_location(ms.OCTO_STEP) and ms.has_location(ms.OCTO_CIRCLE)
+    items = ms.numbered(ms.step_mission(frame="global") + ms.circle_mission(frame="global"))
+    path = ms.write_wpl(tmp_path / "m.txt", items, flavour="mavproxy")
+    loader = mavwp.MAVWPLoader()
+    loader.load(str(path))
+    wps = [loader.wp(i) for i in range(loader.count())]
+    assert [wp.command for wp in wps] == [it.command for it in items]
+    assert ms.OCTO_STEP in [it.command for it in items] and ms.OCTO_CIRCLE in [it.command for it in items]
+    for wp, it in zip(wps, items):
+        assert _mavproxy_wire(wp) == (it.x, it.y), it.describe()
+        assert abs(round(wp.x * 1e7) - it.x) <= 1 and abs(round(wp.y * 1e7) - it.y) <= 1, it.describe()
 
 
 def test_wpl_saved_by_mavproxy_reads_with_home_at_seq_0(tmp_path: Path) -> None:

@@ -27,8 +27,8 @@ from dataclasses import dataclass, replace
 from pymavlink.dialects.v20 import common as mavlink
 
 # The project's own mission items, in the MAV_CMD_USER range (docs/GCS_LINK.md).
-MAV_CMD_OCTO_STEP = mavlink.MAV_CMD_USER_1      # 31010: paper Case 1, instant step
-MAV_CMD_OCTO_CIRCLE = mavlink.MAV_CMD_USER_2    # 31011: paper Case 2, circle from the item's start
+MAV_CMD_OCTO_STEP = mavlink.MAV_CMD_WAYPOINT_USER_1    # 31000: paper Case 1, instant step
+MAV_CMD_OCTO_CIRCLE = mavlink.MAV_CMD_WAYPOINT_USER_2  # 31001: paper Case 2, circle from the item's start
 
 MAX_ITEMS = 500
 ITEM_TIMEOUT_S = 0.25

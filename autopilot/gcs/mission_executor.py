@@ -16,8 +16,8 @@ the flight core's references verbatim.
 | NAV_LAND | move to x,y (NaN/0,0: here); descend at land speed until landed | on touchdown |
 | NAV_RETURN_TO_LAUNCH | climb to RTL_ALT if lower, move above home, descend | on touchdown |
 | DO_CHANGE_SPEED | p1 0/1 cruise, 2 climb, 3 descent speed := p2 (−1/−2: unchanged) | at once |
-| OCTO_STEP (31010) | the reference jumps to x,y,z, yaw p4, zero derivatives, for p1 s | at its end |
-| OCTO_CIRCLE (31011) | CircleReference (r p1, P p2) about x,y at z for p3 turns, yaw p4 | at its end |
+| OCTO_STEP (31000) | the reference jumps to x,y,z, yaw p4, zero derivatives, for p1 s | at its end |
+| OCTO_CIRCLE (31001) | CircleReference (r p1, P p2) about x,y at z for p3 turns, yaw p4 | at its end |
 """
 from __future__ import annotations
 
