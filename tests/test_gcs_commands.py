@@ -211,6 +211,9 @@ def test_sys_status_bits_are_truthful() -> None:
     assert st.onboard_control_sensors_present & sensors == sensors
     assert st.onboard_control_sensors_health & sensors == sensors
     assert st.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK
+    fence = M.MAV_SYS_STATUS_GEOFENCE  # no fence: not present, not enabled, not breached
+    assert not st.onboard_control_sensors_present & fence and not st.onboard_control_sensors_enabled & fence
+    assert st.onboard_control_sensors_health & fence
     b.v.clock.advance(1.0)  # no fresh state: unhealthy, not armable
     st = b.telemetry.sys_status()
     assert st.onboard_control_sensors_health & sensors == 0

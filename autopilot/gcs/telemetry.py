@@ -167,6 +167,9 @@ class Telemetry:
         health = (_SENSORS | _CONTROL) if healthy else 0
         if not c.prearm_failures():
             health |= M.MAV_SYS_STATUS_PREARM_CHECK
+        # No geofence (not present, not enabled), so none is breached: its health bit is set, as
+        # ArduPilot sets it; with it clear MAVProxy announces "fence breach" on connecting.
+        health |= M.MAV_SYS_STATUS_GEOFENCE
         return M.MAVLink_sys_status_message(present, enabled, health, 0, 65535, -1, -1, 0, 0, 0, 0, 0, 0, 0, 0, 0)
 
     def loop_values(self, snap: TickSnapshot | None) -> list[mavlink.MAVLink_message]:
