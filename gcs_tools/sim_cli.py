@@ -316,15 +316,18 @@ def _fmt(value: Any, spec: str, none: str = "never") -> str:
 def summary(metrics: dict[str, Any]) -> str:
     """A short plain-text table of the run's key figures."""
     units = {"x": "m", "y": "m", "z": "m", "yaw": "rad"}
-    lines = [f"{'channel':<8} {'settling (s)':>12} {'overshoot (%)':>13} {'ss error':>10} {'final |e|':>10}"]
+    lines = [f"{'channel':<8} {'kind':<10} {'settling (s)':>12} {'peak (%)':>9} {'ss error':>10} {'final |e|':>10}"]
     for ch in CHANNELS:
         m = metrics["channels"][ch]
         name = "altitude" if ch == "z" else ch
-        lines.append(f"{name:<8} {_fmt(m['settling_time_s'], '12.3f'):>12} {_fmt(m['overshoot_pct'], '13.2f', '-'):>13} "
+        lines.append(f"{name:<8} {m['kind']:<10} {_fmt(m['settling_time_s'], '12.3f'):>12} "
+                     f"{_fmt(m['overshoot_pct'], '9.2f', '-'):>9} "
                      f"{_fmt(m['steady_state_error'], '10.2e', '-'):>10} {_fmt(m['final_abs_error'], '10.2e', '-'):>10}"
                      f"  {units[ch]}")
     rms = metrics["rms_position_error_m"]
     lines += [
+        "peak: a step's overshoot; for tracking and regulation the largest error, as % of the "
+        "channel's scale (metrics.json: overshoot_pct)",
         f"RMS position error from {metrics['settle_window_start_s']:g} s: "
         f"{_fmt(rms, '.3e', 'n/a (run ends before)')} m;  max |yaw error| {_fmt(metrics['max_yaw_error_rad'], '.3e', '-')} rad",
         f"thrust range [{metrics['thrust_min_N']:.3f}, {metrics['thrust_max_N']:.3f}] N "
