@@ -88,8 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lockstep: poll the link this long before sleeping in select(); helps only "
                         "when each process has a core of its own (default: %(default)g)")
     p.add_argument("--cpu", type=int, default=None, metavar="N",
-                   help="run on CPU N only; in lockstep give octo-sitl the same N (the exchange "
-                        "alternates, and same-CPU wake-ups are much cheaper) (default: any CPU)")
+                   help="run on CPU N only; in lockstep either give octo-sitl the same N (the exchange "
+                        "alternates, and same-CPU wake-ups are cheap) or another CPU and --spin-us to both "
+                        "(default: any CPU)")
     p.add_argument("--connect-timeout", type=float, default=None, metavar="S",
                    help="give up if the simulator cannot be reached for S seconds (default: keep trying)")
     return p

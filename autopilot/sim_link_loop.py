@@ -169,6 +169,19 @@ class ReferenceTable:
         return self._rows[k]
 
 
+@dataclass(frozen=True)
+class _TickRecord:
+    """What a `control` tick leaves for `finish_tick`: the record row and the statistics."""
+
+    t: float
+    t_rel: float
+    state: VehicleState
+    meas: np.ndarray
+    ref: np.ndarray
+    status: int
+    compute_s: float
+
+
 @dataclass
 class TickResult:
     """What one control tick decided."""
@@ -210,7 +223,7 @@ class FlightLoop:
         self.last_good_state: VehicleState | None = None
         self.last_motors = np.zeros(airframe.n_rotors)
         self.failsafe = False
-        self._unfinished: tuple | None = None  # a deferred tick's bookkeeping (control(defer=True))
+        self._unfinished: _TickRecord | None = None  # a deferred tick's bookkeeping (control(defer=True))
 
     def restart(self) -> None:
         """A new flight (the simulator restarted): fresh controller, reference time from the next state."""
@@ -271,23 +284,23 @@ class FlightLoop:
         self.last_good_state = state
         self.last_motors = motors
         self.failsafe = False
-        self._unfinished = (t, t_rel, state, meas, ref, status, time.perf_counter() - wall0)
+        self._unfinished = _TickRecord(t, t_rel, state, meas, ref, status, time.perf_counter() - wall0)
         if not defer:
             self.finish_tick()
         return TickResult(motors, status, False)
 
     def finish_tick(self) -> None:
         """The bookkeeping of the last `control` tick, if it is still to do (see `defer`)."""
-        if self._unfinished is None:
+        tick, self._unfinished = self._unfinished, None
+        if tick is None:
             return
-        t, t_rel, state, meas, ref, status, compute_s = self._unfinished
-        self._unfinished = None
         out = self.controller.out  # still this tick's: the controller has not run since
         if self.commander is not None:
-            self.commander.on_tick(t_rel, state, out, status)
+            self.commander.on_tick(tick.t_rel, tick.state, out, tick.status)
         if self.recorder is not None:
-            self.recorder.add(t_rel, meas, ref, out, state.rotor_speeds, state.landed, status)
-        self.stats.tick(t, compute_s)
+            self.recorder.add(tick.t_rel, tick.meas, tick.ref, out, tick.state.rotor_speeds, tick.state.landed,
+                              tick.status)
+        self.stats.tick(tick.t, tick.compute_s)
 
     def no_state(self, t: float, compute_start: float | None = None, t_sim: float | None = None) -> TickResult:
         """One tick without a good state (rejected or stale): the declared failsafe output."""

@@ -55,8 +55,11 @@ clean exit on SIGINT/SIGTERM. A disconnected autopilot is waited for; `--reset-o
 starts every new connection with the vehicle on the ground at t = 0. Bytes that are not
 MAVLink, bad CRCs, unknown messages and bad controls are counted, never fatal.
 
-Speed: in lockstep the two processes strictly alternate, so `--cpu N` given to both puts
-them on one CPU, where each wake-up is cheap (see autopilot.transport.pin_to_cpu).
+Speed: in lockstep the two processes strictly alternate, so what costs is waking each other
+up. Either put both on one CPU (`--cpu N` to both: same-CPU wake-ups are cheap, 9.6x real
+time for the circle here), or give each a CPU of its own and let both poll (`--cpu A
+--spin-us 300` here, `--cpu B --spin-us 300` to octo-autopilot: 15x), as `octo-sim demo
+--sim-link-only` does on a machine with two cores (gcs_tools.stack.lockstep_placement).
 """
 from __future__ import annotations
 
@@ -653,8 +656,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resend-timeout", type=float, default=0.5, metavar="S",
                    help="lockstep: resend the pending step after S s without an answer (default: %(default)s)")
     p.add_argument("--cpu", type=int, default=None, metavar="N",
-                   help="run on CPU N only; in lockstep give octo-autopilot the same N (the exchange "
-                        "alternates, and same-CPU wake-ups are much cheaper) (default: any CPU)")
+                   help="run on CPU N only; in lockstep either give octo-autopilot the same N (the exchange "
+                        "alternates, and same-CPU wake-ups are cheap) or another CPU and --spin-us to both "
+                        "(default: any CPU)")
     p.add_argument("--spin-us", type=float, default=0.0, metavar="US",
                    help="lockstep: poll the link this long for the answer before sleeping in select(); "
                         "helps only when each process has a core of its own (default: %(default)g)")

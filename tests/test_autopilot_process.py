@@ -68,6 +68,25 @@ def test_a_gap_is_clipped_before_it_reaches_the_integrators():
     assert seen == pytest.approx([0.002, 0.002, 0.001, MAX_DT_FACTOR * 0.002])
 
 
+def test_deferred_bookkeeping_records_the_same_rows_after_the_answer():
+    """control(defer=True) answers first; finish_tick (or the next tick) records what an
+    immediate tick would have recorded."""
+    now, later = (FlightLoop(AIRFRAME, controller(), 500.0, StepReference(), record=True) for _ in range(2))
+    for k in range(5):
+        t = 0.002 * k
+        a = now.control(t, VehicleState(t=t))
+        b = later.control(t, VehicleState(t=t), defer=True)
+        np.testing.assert_array_equal(a.motors, b.motors)
+        assert len(later.recorder) == k  # this tick's row waits: the answer goes out first
+    later.finish_tick()
+    later.finish_tick()  # nothing left: a second call adds nothing
+    assert len(later.recorder) == len(now.recorder) == 5
+    layout = now.controller.layout
+    for name, col in now.recorder.columns(layout).items():
+        np.testing.assert_array_equal(col, later.recorder.columns(layout)[name], err_msg=name)
+    assert later.stats.summary().ticks == now.stats.summary().ticks == 5
+
+
 def test_without_a_flight_plan_it_is_disarmed():
     loop = FlightLoop(AIRFRAME, controller(), 500.0, None)
     assert not loop.armed
