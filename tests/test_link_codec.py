@@ -62,7 +62,8 @@ def test_every_message_type_decodes_as_pymavlink_decodes_it(zeros: bool) -> None
             assert _as_comparable(got) == _as_comparable(expected), msg_class.msgname
             n += 1
     assert n >= 3 * 200  # the whole common dialect, ESC_STATUS included
-    assert mavlink.MAVLINK_MSG_ID_ODOMETRY in LinkCodec._plans and 291 in LinkCodec._plans
+    if mavlink.mcrf4xx is not None:  # the fast path needs pymavlink's fastcrc (a dependency of it)
+        assert mavlink.MAVLINK_MSG_ID_ODOMETRY in LinkCodec._plans and 291 in LinkCodec._plans
 
 
 def test_bad_frames_raise_pymavlink_errors() -> None:
