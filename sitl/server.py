@@ -34,12 +34,13 @@ real vehicle would meet a stall of its flight computer; gaps are counted (`caugh
 Of the steps caught up on, only the newest sends its state snapshots (ODOMETRY,
 HIL_STATE_QUATERNION, ESC_STATUS): the older ones are superseded before they could arrive,
 and on a serial line they would only queue behind each other and delay the newest by tens
-of milliseconds. Streams a receiver integrates (HIL_SENSOR, HIL_GPS) go out for every step. A gap longer than `--max-lag-ms` (100 ms) is not caught up:
-simulated time slips by it, as Gazebo's does when it cannot keep up, rather than flying that
-long on a command nobody could update and then queueing the gap's states on the link. A
-small `--max-lag-ms` makes the simulated world stand still whenever its simulator does (a
-machine that pauses every process at once, as some virtual machines do). The
-slipped time is counted (`slipped=` in the status line; the real-time factor shows it too).
+of milliseconds. Streams a receiver integrates (HIL_SENSOR, HIL_GPS) go out for every
+step. A gap longer than `--max-lag-ms` (100 ms) is not caught up: simulated time slips by
+it, as Gazebo's does when it cannot keep up, rather than flying that long on a command
+nobody could update. A small `--max-lag-ms` makes the simulated world stand still whenever
+its simulator does (a machine that pauses every process at once, as some virtual machines
+do). The slipped time is counted (`slipped=` in the status line; the real-time factor
+shows it too).
 
 Message rates: ODOMETRY, HIL_STATE_QUATERNION and HIL_SENSOR every step (in HIL_SENSOR the
 IMU every step, mag at 100 Hz, baro at 50 Hz, as `fields_updated` says), HIL_GPS at 10 Hz
@@ -506,10 +507,12 @@ class SimulatorServer:
         self._logged_k = s.k
         return seconds_from_time_usec(s.time_usec), s.last_truth, s.command
 
-    def _log_step(self) -> None:
-        row = self._log_row()
+    def _write_log(self, row: tuple[float, TruthRow, np.ndarray] | None) -> None:
         if row is not None and self.log is not None:
             self.log.write(*row)
+
+    def _log_step(self) -> None:
+        self._write_log(self._log_row())
 
     def status_line(self) -> str:
         """Simulated time, real-time factor since the last line, traffic, errors, command age."""
@@ -563,11 +566,10 @@ class SimulatorServer:
             self._receive(0.05 if not s.streaming else min(0.05, self.options.resend_timeout_s),
                           self.options.spin_s if s.streaming else 0.0)
             if s.streaming and s.answered:
-                logged = self._log_row()
+                row = self._log_row()
                 s.advance()
                 self._send_pending(time.monotonic())  # the next state first: the autopilot waits for it
-                if logged is not None:
-                    self.log.write(*logged)
+                self._write_log(row)
 
     def _run_realtime(self) -> None:
         s = self.session
