@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot.gcs.mission import xy_scale
 from autopilot.geodesy import DEFAULT_HOME, Home, LocalTangentPlane
 
 OCTO_STEP = mavlink.MAV_CMD_WAYPOINT_USER_1  # 31000
@@ -50,10 +51,6 @@ MAV_FRAME_MISSION = mavlink.MAV_FRAME_MISSION  # 2
 MAV_FRAME_GLOBAL_RELATIVE_ALT = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT  # 3
 MAV_CMD_NAV_WAYPOINT = mavlink.MAV_CMD_NAV_WAYPOINT  # 16
 MAV_CMD_NAV_LAND = mavlink.MAV_CMD_NAV_LAND  # 21
-# Frames whose x/y are latitude/longitude (degE7 in MISSION_ITEM_INT).
-GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})
-# Frames whose x/y are metres (x 1e4 in MISSION_ITEM_INT).
-LOCAL_FRAMES = frozenset({1, 4, 7, 8, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21})
 FLAVOURS = ("spec", "qgc", "mavproxy")
 HOME_ITEM_CHOICES = ("auto", "yes", "no")
 
@@ -75,15 +72,6 @@ def _same(a: Any, b: Any) -> bool:
     if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
         return True
     return a == b
-
-
-def xy_scale(frame: int) -> float:
-    """MISSION_ITEM_INT x/y per natural unit of a frame: 1e7 (degrees), 1e4 (metres) or 1 (raw)."""
-    if frame in GLOBAL_FRAMES:
-        return 1e7
-    if frame in LOCAL_FRAMES:
-        return 1e4
-    return 1.0
 
 
 def command_name(command: int) -> str:

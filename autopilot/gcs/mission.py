@@ -77,17 +77,24 @@ class MissionItem:
         return (self.param1, self.param2, self.param3, self.param4, self.x, self.y, self.z)
 
 
-def _xy_scale(frame: int) -> float:
-    if frame in GLOBAL_FRAMES:
+# MISSION_ITEM_INT's x/y by frame (MAVLink spec, every frame, not only those flown here):
+# latitude/longitude in degE7, or metres x 1e4; the other frames carry x/y unscaled.
+WIRE_DEGE7_FRAMES = frozenset({0, 3, 5, 6, 10, 11})
+WIRE_METRE_FRAMES = frozenset({1, 4, 7, 8, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21})
+
+
+def xy_scale(frame: int) -> float:
+    """MISSION_ITEM_INT x/y per natural unit of a frame: 1e7 (degrees), 1e4 (metres) or 1 (raw)."""
+    if frame in WIRE_DEGE7_FRAMES:
         return 1e7
-    if frame in LOCAL_FRAMES:
+    if frame in WIRE_METRE_FRAMES:
         return 1e4
     return 1.0
 
 
 def item_from_int(msg: mavlink.MAVLink_mission_item_int_message) -> MissionItem:
     """MISSION_ITEM_INT (73) → item (degE7 / m×1e4 → degrees / metres; INT32_MAX → NaN)."""
-    s = _xy_scale(msg.frame)
+    s = xy_scale(msg.frame)
     x = math.nan if msg.x == INT32_MAX else msg.x / s
     y = math.nan if msg.y == INT32_MAX else msg.y / s
     return MissionItem(msg.seq, msg.frame, msg.command, msg.param1, msg.param2, msg.param3,
@@ -109,7 +116,7 @@ def _to_int32(v: float, scale: float) -> int:
 def item_to_int(item: MissionItem, target_system: int, target_component: int,
                 current: int) -> mavlink.MAVLink_mission_item_int_message:
     """Item → MISSION_ITEM_INT for a download."""
-    s = _xy_scale(item.frame)
+    s = xy_scale(item.frame)
     return mavlink.MAVLink_mission_item_int_message(
         target_system, target_component, item.seq, item.frame, item.command, current,
         item.autocontinue, item.param1, item.param2, item.param3, item.param4,
