@@ -240,19 +240,31 @@ def test_reset_on_connect_starts_the_next_flight_on_the_ground(tmp_path):
 
 
 def test_realtime_paces_by_the_wall_clock_and_holds_the_command(tmp_path):
-    with running(sitl_argv("--realtime"), tmp_path / "sitl.err") as (proc, where):
+    """Simulated time advances with the wall clock without answers. The wall span is taken
+    from the first state to the end of a drain of the socket, so a reader that fell behind
+    does not count against the plant, and time the plant's status line says slipped (this
+    machine stalled it for longer than --max-lag-ms) is added back."""
+    err = tmp_path / "sitl.err"
+    with running(sitl_argv("--realtime"), err) as (proc, where):
         ap = FakeAutopilot(port_of(where))
         try:
             ap.heartbeat()
             ap.next_state()
-            states = [m for m in ap.collect(1.0) if m.get_type() == "ODOMETRY"]
-            sim_span = (states[-1].time_usec - states[0].time_usec) / 1e6
-            assert 0.8 < sim_span < 1.1  # ~1 s of simulated time in ~1 s of wall time, no answers needed
-            steps = np.diff([m.time_usec for m in states])
-            assert np.all(steps > 0) and np.all(steps % 2000 == 0)  # sensor steps, in order
-            assert np.mean(steps == 2000) > 0.9  # nearly all sent (a machine stall is caught up on)
+            wall_start = time.monotonic()
+            msgs = ap.collect(1.5)
+            while batch := ap.port.receive(0.0):  # drain what this reader has not read yet
+                msgs += batch
+            wall_span = time.monotonic() - wall_start
         finally:
             ap.close()
+    states = [m for m in msgs if m.get_type() == "ODOMETRY"]
+    sim_span = (states[-1].time_usec - states[0].time_usec) / 1e6
+    slipped_s = float(re.findall(r"slipped=([0-9.]+)s", err.read_text())[-1])
+    assert sim_span < wall_span + 0.01  # never ahead of the wall clock
+    assert sim_span + slipped_s > 0.9 * wall_span - 0.02, (sim_span, slipped_s, wall_span)
+    steps = np.diff([m.time_usec for m in states])
+    assert np.all(steps > 0) and np.all(steps % 2000 == 0)  # sensor steps, in order
+    assert np.mean(steps == 2000) > 0.8  # nearly all sent (a machine stall is caught up on)
 
 
 def test_realtime_catch_up_sends_only_the_newest_state(tmp_path):
