@@ -71,6 +71,15 @@ def finish(proc: subprocess.Popen) -> str:
 
 
 @pytest.mark.timeout(120)
+def assert_all_gone(pids: dict[str, int], ports: StackPorts, timeout_s: float = 5.0) -> None:
+    """Every child exits and every port is free again within timeout_s."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and (any(alive(p) for p in pids.values()) or not ports_free(ports)):
+        time.sleep(0.1)
+    assert not any(alive(p) for p in pids.values())
+    assert ports_free(ports)
+
+
 def test_ctrl_c_stops_every_child_and_frees_every_port() -> None:
     ports = StackPorts.for_instance(INSTANCE)
     assert ports_free(ports)
@@ -87,11 +96,7 @@ def test_ctrl_c_stops_every_child_and_frees_every_port() -> None:
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-    deadline = time.monotonic() + 5
-    while time.monotonic() < deadline and (any(alive(p) for p in pids.values()) or not ports_free(ports)):
-        time.sleep(0.1)
-    assert not any(alive(p) for p in pids.values())
-    assert ports_free(ports)
+    assert_all_gone(pids, ports)
 
 
 @pytest.mark.timeout(120)
@@ -108,11 +113,7 @@ def test_a_killed_child_is_named_and_the_rest_are_stopped() -> None:
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-    deadline = time.monotonic() + 5
-    while time.monotonic() < deadline and (any(alive(p) for p in pids.values()) or not ports_free(ports)):
-        time.sleep(0.1)
-    assert not any(alive(p) for p in pids.values())
-    assert ports_free(ports)
+    assert_all_gone(pids, ports)
 
 
 def test_busy_port_is_refused_with_a_hint() -> None:
