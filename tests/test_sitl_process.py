@@ -295,28 +295,24 @@ def test_realtime_catch_up_sends_only_the_newest_state(tmp_path):
     assert superseded and superseded[-1] >= (skipped // 2000 - 1).sum(), err.read_text()
 
 
+def _one_exchange(ap: FakeAutopilot) -> None:
+    """HEARTBEAT, the first state, its answer, and the next state one step on."""
+    try:
+        ap.heartbeat()
+        ap.answer(ap.next_state().time_usec)
+        assert ap.next_state().time_usec == 2000
+    finally:
+        ap.close()
+
+
 def test_udp_and_serial_links(tmp_path):
     with running(sitl_argv("--listen", "udpin:127.0.0.1:0"), tmp_path / "udp.err") as (proc, where):
-        ap = FakeAutopilot(link=UdpLink("127.0.0.1", port_of(where), bind=False))
-        try:
-            ap.heartbeat()
-            st = ap.next_state()
-            ap.answer(st.time_usec)
-            assert ap.next_state().time_usec == 2000
-        finally:
-            ap.close()
+        _one_exchange(FakeAutopilot(link=UdpLink("127.0.0.1", port_of(where), bind=False)))
     master, slave = os.openpty()
     try:
         tty = os.ttyname(slave)
         with running(sitl_argv("--listen", f"serial:{tty}:921600"), tmp_path / "serial.err") as (proc, where):
-            ap = FakeAutopilot(link=MasterLink(master))  # the pty's other end stands in for the cable
-            try:
-                ap.heartbeat()
-                st = ap.next_state()
-                ap.answer(st.time_usec)
-                assert ap.next_state().time_usec == 2000
-            finally:
-                ap.close()
+            _one_exchange(FakeAutopilot(link=MasterLink(master)))  # the pty's other end stands in for the cable
     finally:
         os.close(master)
         os.close(slave)
