@@ -218,7 +218,7 @@ def _add_up_parser(sub: Any) -> None:
 def up(args: argparse.Namespace) -> int:
     """`octo-sim up`."""
     from gcs_tools.sim_up import PortsBusy, run_up
-    from gcs_tools.stack import StackConfig, StackPorts
+    from gcs_tools.stack import StackConfig, StackPorts, shared_lockstep_core
 
     try:
         load_airframe(args.airframe)
@@ -228,7 +228,8 @@ def up(args: argparse.Namespace) -> int:
                       airframe=args.airframe, profile=args.profile, seed=args.seed,
                       mass_scale=args.mass_scale, gains=args.gains, adapt=args.adapt,
                       epsilon=args.epsilon, realtime=args.realtime, speed=args.speed,
-                      bridge=args.bridge, zenoh_connect=list(args.zenoh_connect))
+                      bridge=args.bridge, zenoh_connect=list(args.zenoh_connect),
+                      cpu=None if args.realtime else shared_lockstep_core(args.instance))
     try:
         return run_up(cfg)
     except PortsBusy as exc:

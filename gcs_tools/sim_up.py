@@ -41,6 +41,8 @@ def run_up(cfg: StackConfig, out: TextIO = sys.stderr, stop: threading.Event | N
         for spec in specs(cfg):
             stack.start(spec)
         mode = f"real time x{cfg.speed:g}" if cfg.realtime else "lockstep"
+        if not cfg.realtime and cfg.cpu is not None:
+            mode += f"; plant and autopilot share CPU {cfg.cpu}"
         lines = [f"octo-sim up: vehicle {cfg.sysid} ({mode}, profile {cfg.profile}, gains {cfg.gains}) is up:"]
         lines += [f"  {c.name:<16} pid {c.proc.pid}" for c in stack.children]
         lines += ["connect:", connect_help(cfg), "Ctrl-C stops everything."]

@@ -19,7 +19,7 @@ from autopilot.timeseries import read_csv
 from gcs_tools.inprocess import RunConfig, RunResult
 from gcs_tools.launcher import ChildFailed, ChildSpec, Stack
 from gcs_tools.over_link import STATUS_TIME
-from gcs_tools.stack import StackConfig, StackPorts, lockstep_placement, specs, zenoh_options
+from gcs_tools.stack import StackConfig, StackPorts, shared_lockstep_core, specs, zenoh_options
 
 CIRCLE_PERIOD_S = 10.0
 FLY_BOUND_S = 120.0  # wall seconds beyond the flight's own duration
@@ -45,7 +45,7 @@ def run_through_stack(cfg: RunConfig, out_dir: Path, progress: Callable[[float, 
         ports=StackPorts.free(), instance=0, airframe=cfg.airframe_path, profile=cfg.profile, seed=cfg.seed,
         mass_scale=cfg.mass_scale, gains=cfg.gains, adapt=cfg.adapt, epsilon=cfg.epsilon, realtime=realtime,
         zenoh_multicast=False, autopilot_log=str(out_dir / "autopilot.csv"), plant_log=str(out_dir / "plant.csv"),
-        cpu=None if realtime else lockstep_placement().sitl_cpu)
+        cpu=None if realtime else shared_lockstep_core())
     gcs = [sys.executable, "-m", "gcs_tools.gcs_cli"]
     common_zenoh = zenoh_options(stack_cfg)
     recorder = ChildSpec("octo-gcs record", [

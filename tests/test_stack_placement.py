@@ -1,0 +1,31 @@
+"""Where the lockstep processes run: a core each (polling) for the link demo and benchmark,
+one shared core per vehicle for the whole stack, nothing pinned in real time."""
+from __future__ import annotations
+
+from gcs_tools.stack import StackConfig, StackPorts, lockstep_placement, shared_lockstep_core, specs
+
+
+def test_two_cores_give_a_core_each_and_polling_one_core_shares_and_sleeps() -> None:
+    both = lockstep_placement({3, 1})
+    assert (both.sitl_cpu, both.autopilot_cpu) == (1, 3) and both.spin_us > 0
+    assert both.sitl_args() == ["--cpu", "1", "--spin-us", repr(both.spin_us)]
+    one = lockstep_placement({2})
+    assert (one.sitl_cpu, one.autopilot_cpu, one.spin_us) == (2, 2, 0.0)
+    assert one.autopilot_args() == ["--cpu", "2"]
+
+
+def test_whole_stack_instances_spread_over_the_allowed_cores() -> None:
+    assert [shared_lockstep_core(n, {0, 5, 7}) for n in range(4)] == [0, 5, 7, 0]
+    assert shared_lockstep_core(0, set()) is None
+
+
+def cpu_of(argv: list[str]) -> str | None:
+    return argv[argv.index("--cpu") + 1] if "--cpu" in argv else None
+
+
+def test_the_stack_pins_plant_and_autopilot_in_lockstep_only() -> None:
+    lockstep = StackConfig(ports=StackPorts.for_instance(1), instance=1, cpu=1)
+    sitl, autopilot, bridge = specs(lockstep)
+    assert (cpu_of(sitl.argv), cpu_of(autopilot.argv), cpu_of(bridge.argv)) == ("1", "1", None)
+    realtime = StackConfig(ports=StackPorts.for_instance(1), instance=1, cpu=1, realtime=True)
+    assert all(cpu_of(s.argv) is None for s in specs(realtime))
