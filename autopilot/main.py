@@ -142,7 +142,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     gcs: GcsLink | None = None
     try:
         if commander is not None:
-            gcs = GcsLink(commander, endpoints, sysid=1 + args.instance, loop_stats=lambda: loop_timing(loop.stats))
+            gcs = GcsLink(commander, endpoints, sysid=1 + args.instance, loop_stats=lambda: loop_timing(loop.stats),
+                          log=log)
         link = open_link(endpoint)
     except OSError as exc:
         log(f"error: cannot open {'the GCS link' if gcs is None and commander is not None else endpoint}: {exc}")
@@ -168,6 +169,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         port.close()
         if gcs is not None:
             gcs.close()
+            log(f"gcs link: {sum(ep.received for ep in gcs.endpoints.values())} messages received, "
+                f"{gcs.handler_errors} dropped by a handler error")
         log(loop.stats.summary().format())
         rtf = loop.real_time_factor()
         if rtf is not None:

@@ -139,6 +139,34 @@ def test_takeoff_with_mavsdk_nan_params_then_land_and_disarm() -> None:
     assert b.c.landed_state() == M.MAV_LANDED_STATE_ON_GROUND
 
 
+INF = math.inf
+
+
+def test_infinite_parameters_are_denied_not_flown() -> None:
+    """Found by tests/test_gcs_fuzz.py: ±inf where a number is read is DENIED (NaN keeps its
+    meaning where the spec gives it one), and the vehicle flies on with finite references."""
+    b = Bench()
+    b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    b.later()
+    for yaw in (INF, -INF):
+        assert b.result(M.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, yaw, NAN, NAN, 3.0) == M.MAV_RESULT_DENIED
+    assert b.c.mode != FlightMode.AUTO_TAKEOFF
+    assert b.result(M.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN, 3.0) == M.MAV_RESULT_ACCEPTED
+    assert b.v.run_until(lambda: b.c.mode == FlightMode.AUTO_LOITER, 20.0)
+    lat, lon, alt = b.v.ltp.ned_to_geodetic(np.array([1.0, 0.0, -3.0]))
+    assert b.result(M.MAV_CMD_DO_REPOSITION, -1, 1, 0, INF, lat, lon, alt) == M.MAV_RESULT_DENIED
+    assert b.result(M.MAV_CMD_NAV_LAND, NAN, NAN, NAN, -INF, NAN, NAN, NAN) == M.MAV_RESULT_DENIED
+    assert b.c.mode == FlightMode.AUTO_LOITER
+    assert b.result(M.MAV_CMD_MISSION_START, INF) == M.MAV_RESULT_DENIED
+    assert b.result(M.MAV_CMD_DO_SET_MODE, 1, INF, 0) == M.MAV_RESULT_DENIED
+    assert b.result(M.MAV_CMD_DO_SET_MODE, 1, 4, -INF) == M.MAV_RESULT_DENIED
+    assert b.long(M.MAV_CMD_GET_MESSAGE_INTERVAL, 1e38)[0].result == M.MAV_RESULT_DENIED  # no MESSAGE_INTERVAL
+    assert len(b.long(M.MAV_CMD_GET_MESSAGE_INTERVAL, 1e38)) == 1
+    b.v.run(1.0)
+    assert np.all(np.isfinite(np.array(b.v.log_ref)))
+    assert -b.v.plant.measured().position_ned[2] == pytest.approx(3.0, abs=0.02)
+
+
 def test_do_set_mode_set_mode_message_rtl_and_reposition() -> None:
     b = Bench()
     b.v.upload(circle_mission())

@@ -13,7 +13,8 @@ Parameters as handled (MAVLink spec, plus the interop facts):
 - ARM_DISARM (400): p1 1 arm / 0 disarm, p2 21196 force (arm past the landed and mission
   checks; disarm in the air).
 - NAV_TAKEOFF (22): altitude above home in p7 (COMMAND_LONG: what MAVSDK and MAVProxy send;
-  NaN: MIS_TKO_ALT); COMMAND_INT z in its frame. p4 yaw deg (NaN: keep).
+  NaN: MIS_TKO_ALT); COMMAND_INT z in its frame. p4 yaw deg (NaN: keep; ±inf: DENIED, as
+  for NAV_LAND and DO_REPOSITION).
 - NAV_LAND (21), NAV_RETURN_TO_LAUNCH (20), MISSION_START (300, p1 first item),
   DO_SET_MODE (176: p2/p3 PX4 main/sub, or p2 >= 65536 a full custom_mode),
   DO_REPOSITION (192: p4 yaw deg, p5/p6 lat/lon, p7 altitude AMSL; NaN: unchanged),
@@ -38,6 +39,7 @@ from autopilot.gcs.telemetry import ON_REQUEST, STREAMABLE, StreamScheduler, Tel
 
 M = mavlink
 DEDUP_WINDOW_S = 2.5
+YAW_IN_PARAM4 = frozenset((M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_LAND, M.MAV_CMD_DO_REPOSITION))  # degrees
 QUERIES = frozenset((M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_GET_HOME_POSITION, M.MAV_CMD_GET_MESSAGE_INTERVAL,
                      M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES))
 
@@ -132,6 +134,9 @@ class CommandHandler:
         c = self.commander
         p1, p2, p3, p4 = cmd.params
         k = cmd.command
+        if k in YAW_IN_PARAM4 and math.isinf(p4):  # NaN means "keep the heading"; ±inf means nothing
+            c.statustext(M.MAV_SEVERITY_WARNING, f"Command {k} denied: yaw {p4:g}")
+            return M.MAV_RESULT_DENIED, []
         if k == M.MAV_CMD_COMPONENT_ARM_DISARM:
             force = p2 == FORCE_MAGIC
             return (c.arm(force) if p1 >= 0.5 else c.disarm(force)), []
@@ -143,7 +148,7 @@ class CommandHandler:
         if k == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             return c.return_to_launch(), []
         if k == M.MAV_CMD_MISSION_START:
-            first = 0 if math.isnan(p1) else int(p1)
+            first = 0 if math.isnan(p1) else int(p1) if math.isfinite(p1) else -1  # ±inf: no such item
             return c.start_mission(first), []
         if k == M.MAV_CMD_DO_SET_MODE:
             mode = mode_from_do_set_mode(p2, p3)
@@ -182,10 +187,12 @@ class CommandHandler:
             return self._set_interval(peer, p1, p2), []
         if k == M.MAV_CMD_GET_MESSAGE_INTERVAL:
             mid = int(p1) if math.isfinite(p1) else -1
+            if not 0 <= mid <= 0xFFFF:  # not a message id: MESSAGE_INTERVAL could not even carry it
+                return M.MAV_RESULT_DENIED, []
             sched = self.schedulers[peer.link]
             iv = sched.intervals.get(mid) if mid in STREAMABLE else 0
             interval_us = 0 if mid not in STREAMABLE else (-1 if iv is None else int(round(iv * 1e6)))
-            return M.MAV_RESULT_ACCEPTED, [M.MAVLink_message_interval_message(max(mid, 0), interval_us)]
+            return M.MAV_RESULT_ACCEPTED, [M.MAVLink_message_interval_message(mid, interval_us)]
         return M.MAV_RESULT_UNSUPPORTED, []
 
     def _altitude_above_home(self, cmd: Command) -> float:

@@ -40,6 +40,7 @@ HEARTBEAT_PERIOD_S = 1.0
 MAX_DATAGRAMS_PER_POLL = 64
 MAX_DATAGRAM = 1472  # bytes: one Ethernet MTU of UDP payload
 BURST = 20
+MAX_ERROR_REPORTS = 10  # handler errors logged one by one; later ones are only counted
 _TARGETED = frozenset((  # messages with target_system and target_component, not commands
     "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST", "MISSION_REQUEST_INT",
     "MISSION_REQUEST", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT", "MISSION_ACK", "PARAM_REQUEST_LIST",
@@ -151,8 +152,11 @@ class GcsLink:
 
     def __init__(self, commander: Commander, endpoints: list[EndpointConfig], sysid: int = 1,
                  compid: int = mavlink.MAV_COMP_ID_AUTOPILOT1, clock: Callable[[], float] = time.monotonic,
-                 loop_stats: Callable[[], dict[str, float]] | None = None) -> None:
+                 loop_stats: Callable[[], dict[str, float]] | None = None,
+                 log: Callable[[str], None] | None = None) -> None:
         self.commander = commander
+        self.log = log
+        self.handler_errors = 0  # messages dropped because handling them raised (a bug: reported)
         self.sysid = sysid
         self.compid = compid
         self.clock = clock
@@ -208,7 +212,7 @@ class GcsLink:
         now = self.clock()
         for ep in self.endpoints.values():
             for msg in ep.receive():
-                self.dispatch(msg, Peer(ep.name, msg.get_srcSystem(), msg.get_srcComponent()), now)
+                self._dispatch_isolated(msg, Peer(ep.name, msg.get_srcSystem(), msg.get_srcComponent()), now)
         self.missions.poll()
         c = self.commander
         c.poll_wall(now)
@@ -230,6 +234,18 @@ class GcsLink:
             for _ in range(min(BURST, len(ep.queue))):
                 ep.send(ep.queue.popleft())
             ep.flush()
+
+    def _dispatch_isolated(self, msg: mavlink.MAVLink_message, peer: Peer, now: float) -> None:
+        """dispatch(), but a message whose handling raises is counted, reported and dropped:
+        nothing a ground station sends may stop the control loop this runs in. The protocols
+        validate what they read (tests/test_gcs_fuzz.py), so a count above zero is a bug."""
+        try:
+            self.dispatch(msg, peer, now)
+        except Exception as exc:  # the isolation boundary between the GCS link and the flight loop
+            self.handler_errors += 1
+            if self.log is not None and self.handler_errors <= MAX_ERROR_REPORTS:
+                self.log(f"GCS link: dropped a {msg.get_type()} from {peer.sysid}/{peer.compid} "
+                         f"that raised {exc!r} (report this)")
 
     def dispatch(self, msg: mavlink.MAVLink_message, peer: Peer, now: float) -> None:
         """Route one message to its protocol (messages for other systems or components are ignored)."""

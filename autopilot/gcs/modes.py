@@ -8,6 +8,7 @@ STABILIZED 7. This vehicle has no stick input, so it offers the position-control
 """
 from __future__ import annotations
 
+import math
 from enum import Enum
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -58,7 +59,7 @@ def mode_from_main_sub(main: int, sub: int) -> FlightMode | None:
 
 def mode_from_do_set_mode(param2: float, param3: float) -> FlightMode | None:
     """MAV_CMD_DO_SET_MODE: p2/p3 are PX4 main/sub, or p2 >= 65536 is a full custom_mode."""
-    if param2 != param2 or param3 != param3:  # NaN
+    if not (math.isfinite(param2) and math.isfinite(param3)):  # NaN or ±inf: no mode
         return None
     p2 = int(param2)
     if p2 >= 1 << 16:

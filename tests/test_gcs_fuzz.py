@@ -1,0 +1,208 @@
+"""Nothing a ground station sends breaks the autopilot: every message type of the common
+dialect with odd field values (NaN, ±inf, extremes of each integer type), and well-formed
+uploads of odd missions that are then flown. Each message goes through the wire (packed,
+parsed) first, so its values are ones a peer could really send. Handling must not raise
+and must not warn (a RuntimeWarning is how NaN arithmetic shows), and the vehicle's state
+and the controller's output stay finite.
+"""
+from __future__ import annotations
+
+import math
+import random
+import socket
+import time
+import warnings
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.gcs.link import EndpointConfig, GcsLink
+from autopilot.gcs.mission import SUPPORTED_COMMANDS, Peer
+from autopilot.geodesy import DEFAULT_HOME
+from gcs_inprocess import InProcessVehicle
+
+M = mavlink
+GCS = Peer("ep0", 255, 190)
+ODD_FLOATS = (0.0, -0.0, 1.0, -1.0, math.nan, math.inf, -math.inf, 1e38, -1e38, 3.4e38, 1e-45,
+              65536.0, 67371008.0, 4.0, 6.0, 400.0, 31000.0, 31001.0)
+PARAM_NAMES = ("ABSMC_EPS", "ABSMC_K1X", "COM_DL_LOSS_T", "MIS_TKO_ALT", "SR0_HZ", "X", "")
+# the commands the autopilot acts on, and a few it does not
+COMMANDS = (400, 22, 21, 20, 300, 176, 179, 192, 224, 178, 410, 512, 511, 510, 520, 11, 16, 17, 19,
+            31000, 31001, 246, 252)
+# the messages it handles; any other type of the dialect is drawn 15 % of the time
+HANDLED = (M.MAVLink_command_long_message, M.MAVLink_command_int_message, M.MAVLink_set_mode_message,
+           M.MAVLink_mission_count_message, M.MAVLink_mission_item_int_message, M.MAVLink_mission_item_message,
+           M.MAVLink_mission_request_int_message, M.MAVLink_mission_request_message,
+           M.MAVLink_mission_request_list_message, M.MAVLink_mission_set_current_message,
+           M.MAVLink_mission_clear_all_message, M.MAVLink_mission_ack_message,
+           M.MAVLink_param_request_list_message, M.MAVLink_param_request_read_message,
+           M.MAVLink_param_set_message, M.MAVLink_set_position_target_local_ned_message,
+           M.MAVLink_heartbeat_message)
+
+
+def odd_value(rng: random.Random, ftype: str, length: int):
+    """A value of a field's MAVLink type, often at an edge."""
+    if ftype == "char":
+        return "".join(rng.choice("ABCDEFGHIJKLMNOPQRSTUVWXYZ_0123456789") for _ in range(rng.randint(0, length or 1))
+                       ).encode()
+
+    def one():
+        if ftype in ("float", "double"):
+            return rng.choice(ODD_FLOATS) if rng.random() < 0.6 else rng.uniform(-1e6, 1e6)
+        bits = int("".join(ch for ch in ftype if ch.isdigit()))
+        lo, hi = (0, (1 << bits) - 1) if ftype.startswith("uint") else (-(1 << bits - 1), (1 << bits - 1) - 1)
+        return rng.choice((lo, hi, 0, 1, 2, 3, 4, 5, 6, 100, rng.randint(lo, hi)))
+    return [one() for _ in range(length)] if length else one()
+
+
+def odd_message(rng: random.Random) -> mavlink.MAVLink_message | None:
+    """A message as a peer could send it (packed and parsed again), or None if it cannot be packed."""
+    cls = rng.choice(HANDLED) if rng.random() < 0.85 else rng.choice(list(M.mavlink_map.values()))
+    types = dict(zip(cls.fieldnames, cls.fieldtypes))
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+    kw = {name: odd_value(rng, types[name], lengths[name]) for name in cls.fieldnames}
+    if "target_system" in kw and rng.random() < 0.8:
+        kw["target_system"], kw["target_component"] = 1, rng.choice((0, 1))
+    if cls in (M.MAVLink_command_long_message, M.MAVLink_command_int_message) and rng.random() < 0.8:
+        kw["command"] = rng.choice(COMMANDS)
+    if "param_id" in kw and rng.random() < 0.7:
+        kw["param_id"] = rng.choice(PARAM_NAMES).encode()
+    sender = M.MAVLink(None, rng.choice((255, 245, 1)), rng.choice((190, 1, 0)))
+    try:
+        wire = cls(**kw).pack(sender)
+    except Exception:  # a value pymavlink itself refuses to pack (e.g. an enum-typed array): no peer sends it
+        return None
+    parsed = M.MAVLink(None, 2, 2).parse_buffer(bytes(wire)) or []
+    return parsed[0] if parsed else None
+
+
+def vehicle() -> tuple[InProcessVehicle, GcsLink]:
+    v = InProcessVehicle(speedup=1e9)
+    link = GcsLink(v.commander, [EndpointConfig("127.0.0.1", 0, "127.0.0.1", 9, 50.0)], clock=time.monotonic)
+    v.link = link
+    v.run(0.1)
+    return v, link
+
+
+def assert_finite(v: InProcessVehicle) -> None:
+    """Every reference the Commander gave, the controller's last output and the plant's state."""
+    s = v.plant.measured()
+    assert np.all(np.isfinite(np.r_[s.position_ned, s.velocity_ned, s.quaternion, s.body_rates]))
+    assert np.all(np.isfinite(v.controller.out))
+    assert np.all(np.isfinite(np.array(v.log_ref)))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_every_message_type_with_odd_values_is_handled_without_error(seed: int) -> None:
+    rng = random.Random(seed)
+    v, link = vehicle()
+    handled = 0
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RuntimeWarning)
+            for i in range(3000):
+                msg = odd_message(rng)
+                if msg is None:
+                    continue
+                link.dispatch(msg, Peer("ep0", msg.get_srcSystem(), msg.get_srcComponent()), time.monotonic())
+                handled += 1
+                if i % 50 == 0:
+                    v.run(0.02)  # the vehicle flies whatever it was told, between the messages
+            v.run(1.0)
+        assert handled > 2500
+        assert_finite(v)
+        before = len(link.commands.acks)
+        link.dispatch(M.MAVLink_command_long_message(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                                     M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0),
+                      GCS, time.monotonic() + 10.0)
+        assert link.commands.acks[before:] == [(M.MAV_CMD_REQUEST_MESSAGE, M.MAV_RESULT_ACCEPTED)]  # still serving
+    finally:
+        link.close()
+
+
+def odd_mission(rng: random.Random) -> list[mavlink.MAVLink_message]:
+    """1-4 items of the commands the autopilot flies, in any frame, with odd parameters."""
+    lat7, lon7 = int(DEFAULT_HOME.lat_deg * 1e7), int(DEFAULT_HOME.lon_deg * 1e7)
+
+    def param() -> float:
+        return rng.choice((0.0, -1.0, math.nan, math.inf, -math.inf, 1e38, 0.5, 2.0, 10.0, 360.0, -720.0)) \
+            if rng.random() < 0.2 else rng.uniform(-20.0, 20.0)
+    items = []
+    for seq in range(rng.randint(1, 4)):
+        frame = rng.choice((M.MAV_FRAME_GLOBAL, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                            M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT))
+        if frame == M.MAV_FRAME_LOCAL_NED:  # metres x 1e4
+            x, y, z = int(rng.uniform(-30, 30) * 1e4), int(rng.uniform(-30, 30) * 1e4), -rng.uniform(0.5, 10)
+        else:
+            x, y, z = lat7 + rng.randint(-3000, 3000), lon7 + rng.randint(-3000, 3000), rng.uniform(0.5, 10)
+        if frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT):
+            z += DEFAULT_HOME.alt_m
+        if rng.random() < 0.1:
+            x = rng.choice((0, 2**31 - 1, -2**31))
+        if rng.random() < 0.1:
+            z = param()
+        items.append(M.MAVLink_mission_item_int_message(1, 1, seq, frame, rng.choice(sorted(SUPPORTED_COMMANDS)),
+                                                        0, 1, param(), param(), param(), param(), x, y, z, 0))
+    return items
+
+
+def test_well_formed_uploads_of_odd_missions_are_flown_or_refused() -> None:
+    rng = random.Random(7)
+    flown = 0
+    for _ in range(60):
+        v, link = vehicle()
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("error", RuntimeWarning)
+                items = odd_mission(rng)
+                link.dispatch(M.MAVLink_mission_count_message(1, 1, len(items), 0), GCS, time.monotonic())
+                for item in items:
+                    link.dispatch(item, GCS, time.monotonic())
+                if len(v.commander.store.items) != len(items):
+                    continue  # refused (the protocol tests check which result); nothing to fly
+                for command, p1 in ((M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0), (M.MAV_CMD_MISSION_START, 0.0)):
+                    link.dispatch(M.MAVLink_command_long_message(1, 1, command, 0, p1, 0, 0, 0, 0, 0, 0),
+                                  GCS, time.monotonic())
+                v.run(4.0)
+                assert_finite(v)
+                flown += 1
+        finally:
+            link.close()
+    assert flown >= 8  # enough of them were accepted to exercise the executor
+
+
+def test_a_handler_error_is_counted_and_the_link_keeps_serving(monkeypatch) -> None:
+    """The safety net behind the validation: a message whose handling raises (a bug) is
+    dropped and reported, and the next message is served."""
+    v = InProcessVehicle(speedup=1e9)
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs.settimeout(2.0)
+    logged: list[str] = []
+    link = GcsLink(v.commander, [EndpointConfig("127.0.0.1", 0, "127.0.0.1", gcs.getsockname()[1], 10.0)],
+                   log=logged.append)
+    try:
+        def broken(msg, peer) -> bool:
+            raise ZeroDivisionError("a bug")
+        monkeypatch.setattr(link.params, "handle", broken)
+        mav = M.MAVLink(None, 255, 190)
+        address = link.endpoints["ep0"].address
+        gcs.sendto(M.MAVLink_param_request_read_message(1, 1, b"ABSMC_EPS", -1).pack(mav), address)
+        gcs.sendto(M.MAVLink_command_long_message(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0,
+                                                  0).pack(mav), address)
+        deadline = time.monotonic() + 2.0
+        acks: list = []
+        while not acks and time.monotonic() < deadline:
+            link.poll()
+            try:
+                data = gcs.recv(65536)
+            except TimeoutError:
+                continue
+            acks = [m for m in mav.parse_buffer(data) or [] if m.get_type() == "COMMAND_ACK"]
+        assert link.handler_errors == 1
+        assert len(logged) == 1 and "PARAM_REQUEST_READ" in logged[0] and "ZeroDivisionError" in logged[0]
+        assert acks and acks[0].command == M.MAV_CMD_COMPONENT_ARM_DISARM  # the next one was served
+    finally:
+        link.close()
+        gcs.close()
