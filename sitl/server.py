@@ -283,7 +283,7 @@ class SimulatorSession:
         """COMMAND_LONG: SET_MESSAGE_INTERVAL (511) for the streamed messages; others unsupported."""
         result = mavlink.MAV_RESULT_UNSUPPORTED
         if msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            msg_id, interval_us = int(msg.param1), msg.param2
+            msg_id, interval_us = int(msg.param1) if math.isfinite(msg.param1) else -1, msg.param2
             if msg_id not in STREAM_IDS or not math.isfinite(interval_us):
                 result = mavlink.MAV_RESULT_DENIED
             else:

@@ -143,7 +143,7 @@ INF = math.inf
 
 
 def test_infinite_parameters_are_denied_not_flown() -> None:
-    """Found by tests/test_gcs_fuzz.py: ±inf where a number is read is DENIED (NaN keeps its
+    """Found by tests/test_fuzz.py: ±inf where a number is read is DENIED (NaN keeps its
     meaning where the spec gives it one), and the vehicle flies on with finite references."""
     b = Bench()
     b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)

@@ -238,7 +238,7 @@ class GcsLink:
     def _dispatch_isolated(self, msg: mavlink.MAVLink_message, peer: Peer, now: float) -> None:
         """dispatch(), but a message whose handling raises is counted, reported and dropped:
         nothing a ground station sends may stop the control loop this runs in. The protocols
-        validate what they read (tests/test_gcs_fuzz.py), so a count above zero is a bug."""
+        validate what they read (tests/test_fuzz.py), so a count above zero is a bug."""
         try:
             self.dispatch(msg, peer, now)
         except Exception as exc:  # the isolation boundary between the GCS link and the flight loop

@@ -1,6 +1,7 @@
-"""Nothing a ground station sends breaks the autopilot: every message type of the common
+"""Nothing a peer sends breaks a process. The GCS link: every message type of the common
 dialect with odd field values (NaN, ±inf, extremes of each integer type), and well-formed
-uploads of odd missions that are then flown. Each message goes through the wire (packed,
+uploads of odd missions that are then flown. The simulator link: odd actuator commands,
+states and requests into octo-sitl's session and the autopilot's state decoder. Each message goes through the wire (packed,
 parsed) first, so its values are ones a peer could really send. Handling must not raise
 and must not warn (a RuntimeWarning is how NaN arithmetic shows), and the vehicle's state
 and the controller's output stay finite.
@@ -17,10 +18,15 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot.airframe import load_airframe
 from autopilot.gcs.link import EndpointConfig, GcsLink
 from autopilot.gcs.mission import SUPPORTED_COMMANDS, Peer
-from autopilot.geodesy import DEFAULT_HOME
+from autopilot.geodesy import DEFAULT_HOME, LocalTangentPlane
+from autopilot.sim_link import StateDecoder
+from autopilot.sim_link_messages import MAVLink_esc_status_message, register_esc_status
 from gcs_inprocess import InProcessVehicle
+from sitl.plant import Plant
+from sitl.server import SessionConfig, SimulatorSession
 
 M = mavlink
 GCS = Peer("ep0", 255, 190)
@@ -56,9 +62,9 @@ def odd_value(rng: random.Random, ftype: str, length: int):
     return [one() for _ in range(length)] if length else one()
 
 
-def odd_message(rng: random.Random) -> mavlink.MAVLink_message | None:
+def odd_message(rng: random.Random, handled: tuple = HANDLED) -> mavlink.MAVLink_message | None:
     """A message as a peer could send it (packed and parsed again), or None if it cannot be packed."""
-    cls = rng.choice(HANDLED) if rng.random() < 0.85 else rng.choice(list(M.mavlink_map.values()))
+    cls = rng.choice(handled) if rng.random() < 0.85 else rng.choice(list(M.mavlink_map.values()))
     types = dict(zip(cls.fieldnames, cls.fieldtypes))
     lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
     kw = {name: odd_value(rng, types[name], lengths[name]) for name in cls.fieldnames}
@@ -206,3 +212,44 @@ def test_a_handler_error_is_counted_and_the_link_keeps_serving(monkeypatch) -> N
     finally:
         link.close()
         gcs.close()
+
+
+# what crosses the simulator link, and a command octo-sitl answers
+SIM_LINK = (M.MAVLink_hil_actuator_controls_message, M.MAVLink_heartbeat_message, M.MAVLink_odometry_message,
+            M.MAVLink_hil_state_quaternion_message, M.MAVLink_hil_sensor_message, M.MAVLink_hil_gps_message,
+            MAVLink_esc_status_message, M.MAVLink_extended_sys_state_message, M.MAVLink_command_long_message)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_odd_simulator_link_messages_are_counted_or_ignored(seed: int) -> None:
+    """octo-sitl's session and the autopilot's StateDecoder: no error, no warning; the plant,
+    stepped with whatever command was accepted, stays finite; what the decoder hands the
+    loop is either rejected or a finite state."""
+    register_esc_status()  # so that the fuzzer's own parser knows ESC_STATUS too
+    rng = random.Random(seed)
+    airframe = load_airframe()
+    ltp = LocalTangentPlane(DEFAULT_HOME)
+    session = SimulatorSession(Plant(airframe), airframe, ltp, config=SessionConfig(1000.0, 500.0, lockstep=True))
+    decoder = StateDecoder(ltp, airframe.n_rotors)
+    samples = 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        for i in range(3000):
+            msg = odd_message(rng, SIM_LINK)
+            if msg is None:
+                continue
+            for reply in session.handle(msg):
+                assert reply.get_type() == "COMMAND_ACK"
+            sample = decoder.handle(msg)
+            if sample is not None and sample.state is not None:
+                s = sample.state
+                assert np.all(np.isfinite(np.r_[s.position_ned, s.velocity_ned, s.quaternion, s.body_rates]))
+                samples += 1
+            if i % 10 == 0:  # the plant's own states go to the decoder too, between the odd ones
+                for state_msg in session.pending_batch():
+                    sample = decoder.handle(state_msg)
+                    samples += sample is not None and sample.state is not None
+                session.advance()
+    assert samples > 0 and decoder.counters.rejected > 0
+    assert session.counters.rejected_commands > 0 and session.counters.answers > 0
+    assert np.all(np.isfinite(session.plant.truth_array())) and np.all(np.isfinite(session.command))
