@@ -170,10 +170,12 @@ class SessionCounters:
     catch_ups: int = 0  # real time: gaps of more than two physics steps caught up on
     max_catch_up_s: float = 0.0  # ... the longest
     superseded: int = 0  # real time: state snapshots of caught-up steps not sent (a newer one went)
+    handler_errors: int = 0  # messages dropped because handling them raised (a bug: reported)
 
 
 # Real time, catching up: state snapshots a newer step replaces before they could be used.
 SUPERSEDED_WHEN_LATE = frozenset({MSG_ID_ODOMETRY, MSG_ID_HIL_STATE_QUATERNION, MSG_ID_ESC_STATUS})
+MAX_ERROR_REPORTS = 10  # handler errors printed one by one; later ones are only counted
 
 
 @dataclass(frozen=True)
@@ -490,7 +492,14 @@ class SimulatorServer:
         msgs = self.port.receive(timeout_s, spin_s)
         self._watch_connection()  # before handling: a new peer's first HEARTBEAT must count
         for msg in msgs:
-            replies = self.session.handle(msg)
+            try:
+                replies = self.session.handle(msg)
+            except Exception as exc:  # whatever the autopilot sends, the plant keeps running
+                c = self.session.counters
+                c.handler_errors += 1
+                if c.handler_errors <= MAX_ERROR_REPORTS:
+                    self.print(f"dropped a {msg.get_type()} that raised {exc!r} (report this)")
+                continue
             if replies:
                 self.port.send(*replies)
 
@@ -528,6 +537,7 @@ class SimulatorServer:
                 f"slipped={c.slipped_s:.3f}s/{c.slips} "
                 f"dropped={lc.send_dropped} garbage={lc.garbage_bytes}B "
                 f"bad_crc={lc.bad_crc} bad_frames={lc.bad_frames} unknown={lc.unknown} "
+                f"handler_errors={c.handler_errors} "
                 f"cmd_age={'-' if age is None else f'{age * 1e3:.0f} ms'}")
 
     def print(self, text: str) -> None:

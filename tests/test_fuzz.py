@@ -8,10 +8,12 @@ and the controller's output stay finite.
 """
 from __future__ import annotations
 
+import io
 import math
 import random
 import socket
 import time
+import types
 import warnings
 
 import numpy as np
@@ -24,9 +26,10 @@ from autopilot.gcs.mission import SUPPORTED_COMMANDS, Peer
 from autopilot.geodesy import DEFAULT_HOME, LocalTangentPlane
 from autopilot.sim_link import StateDecoder
 from autopilot.sim_link_messages import MAVLink_esc_status_message, register_esc_status
+from autopilot.transport import LinkCounters
 from gcs_inprocess import InProcessVehicle
 from sitl.plant import Plant
-from sitl.server import SessionConfig, SimulatorSession
+from sitl.server import ServerOptions, SessionConfig, SimulatorServer, SimulatorSession
 
 M = mavlink
 GCS = Peer("ep0", 255, 190)
@@ -253,3 +256,41 @@ def test_odd_simulator_link_messages_are_counted_or_ignored(seed: int) -> None:
     assert samples > 0 and decoder.counters.rejected > 0
     assert session.counters.rejected_commands > 0 and session.counters.answers > 0
     assert np.all(np.isfinite(session.plant.truth_array())) and np.all(np.isfinite(session.command))
+
+
+class _ScriptedPort:
+    """A MavlinkPort stand-in that delivers given messages once and records what is sent."""
+
+    def __init__(self, msgs: list) -> None:
+        self.link = types.SimpleNamespace(generation=0, connected=True)
+        self.msgs, self.sent = msgs, []
+        self.counters = LinkCounters()
+
+    def receive(self, timeout_s: float, spin_s: float = 0.0) -> list:
+        msgs, self.msgs = self.msgs, []
+        return msgs
+
+    def send(self, *msgs) -> bool:
+        self.sent += msgs
+        return True
+
+
+def test_octo_sitl_drops_a_message_whose_handling_raises_and_serves_the_next(monkeypatch) -> None:
+    airframe = load_airframe()
+    session = SimulatorSession(Plant(airframe), airframe, LocalTangentPlane(DEFAULT_HOME))
+    interval = M.MAVLink_command_long_message(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 331, 4000, 0, 0, 0, 0, 0)
+    port = _ScriptedPort([M.MAVLink_heartbeat_message(14, 0, 0, 0, 3, 3), interval])
+    out = io.StringIO()
+    srv = SimulatorServer(session, port, ServerOptions(listen=None, status_interval_s=1e9), out=out)
+    handle = session.handle
+
+    def broken_on_heartbeats(msg):
+        if msg.get_type() == "HEARTBEAT":
+            raise ZeroDivisionError("a bug")
+        return handle(msg)
+    monkeypatch.setattr(session, "handle", broken_on_heartbeats)
+    srv._receive(0.0)
+    assert session.counters.handler_errors == 1
+    assert "dropped a HEARTBEAT" in out.getvalue() and "ZeroDivisionError" in out.getvalue()
+    assert [m.get_type() for m in port.sent] == ["COMMAND_ACK"]  # the next message was served
+    assert "handler_errors=1" in srv.status_line()
