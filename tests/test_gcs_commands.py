@@ -9,6 +9,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.gcs.commands import CommandHandler
+from autopilot.gcs.link import EndpointConfig, GcsLink
 from autopilot.gcs.mission import Peer
 from autopilot.gcs.modes import FlightMode, base_mode, mode_from_custom, mode_from_do_set_mode
 from autopilot.gcs.telemetry import CAPABILITIES, StreamScheduler, Telemetry, control_intervals
@@ -305,3 +306,98 @@ def test_offboard_setpoints_and_their_timeout() -> None:
     b.v.run(c.settings.offboard_timeout_s + 0.1)  # the stream stops
     assert c.mode == FlightMode.AUTO_LOITER
     assert "Failsafe: offboard setpoints lost, holding" in b.v.texts()
+
+
+# --- found by a spec review (each failed before its fix) ------------------------------
+
+def test_a_command_repeated_after_another_one_is_acted_on_not_taken_for_a_resend() -> None:
+    """MAVSDK hold(), return_to_launch(), hold() within a second: the second hold is flown."""
+    b = Bench()
+    b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    b.later()
+    b.result(M.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN, 3.0)
+    b.v.run_until(lambda: b.c.mode == FlightMode.AUTO_LOITER, 20.0)
+    hold = (1 | 128, 4, 3)
+    b.later()
+    assert b.result(M.MAV_CMD_DO_SET_MODE, *hold) == M.MAV_RESULT_ACCEPTED
+    b.v.clock.advance(0.5)
+    assert b.result(M.MAV_CMD_NAV_RETURN_TO_LAUNCH) == M.MAV_RESULT_ACCEPTED and b.c.mode == FlightMode.AUTO_RTL
+    b.v.clock.advance(0.5)
+    assert b.result(M.MAV_CMD_DO_SET_MODE, *hold) == M.MAV_RESULT_ACCEPTED
+    assert b.c.mode == FlightMode.AUTO_LOITER
+    assert b.result(M.MAV_CMD_DO_SET_MODE, *hold) == M.MAV_RESULT_ACCEPTED  # a resend of it: cached, harmless
+
+
+def test_command_int_takeoff_in_the_amsl_frame_subtracts_home() -> None:
+    b = Bench()
+    b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    b.later()
+    home = b.v.ltp.home.alt_m
+    b.out.clear()
+    b.handler.handle(M.MAVLink_command_int_message(1, 1, M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_TAKEOFF, 0, 0,
+                                                   NAN, NAN, NAN, NAN, 0, 0, home + 4.0), GCS)
+    assert b.out[0].result == M.MAV_RESULT_ACCEPTED
+    assert b.v.run_until(lambda: b.c.mode == FlightMode.AUTO_LOITER, 20.0)
+    assert -b.v.plant.measured().position_ned[2] == pytest.approx(4.0, abs=0.02)  # 4 m above home, not 4 + home
+
+
+def test_takeoff_in_the_air_never_descends() -> None:
+    b = Bench()
+    b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    b.later()
+    b.result(M.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN, 6.0)
+    assert b.v.run_until(lambda: b.c.mode == FlightMode.AUTO_LOITER, 30.0)
+    b.later()
+    assert b.result(M.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN, NAN) == M.MAV_RESULT_ACCEPTED  # MIS_TKO_ALT
+    b.v.run(5.0)
+    assert -b.v.plant.measured().position_ned[2] == pytest.approx(6.0, abs=0.02)
+
+
+def test_message_intervals_beyond_int32_are_denied_and_get_never_overflows() -> None:
+    b = Bench()
+    assert b.result(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 3.6e9) == M.MAV_RESULT_DENIED
+    b.schedulers["ep0"].set_interval(M.MAVLINK_MSG_ID_ATTITUDE, 1e4)  # a tiny SRn_HZ gives this too
+    out = b.long(M.MAV_CMD_GET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE)
+    assert out[1].interval_us == 2**31 - 1
+    out[1].pack(M.MAVLink(None, 1, 1))  # it fits the wire
+
+
+def test_set_current_reports_the_new_item_and_minus_one_means_the_current_one() -> None:
+    b = Bench()
+    b.v.upload(circle_mission())
+    b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    b.result(M.MAV_CMD_MISSION_START, 0, 0)
+    b.v.run(1.0)
+    b.c.outbox.clear()
+    assert b.result(M.MAV_CMD_DO_SET_MISSION_CURRENT, 1) == M.MAV_RESULT_ACCEPTED
+    current = [m for m in b.c.outbox if m.get_type() == "MISSION_CURRENT"]
+    assert current and current[-1].seq == 1 and b.c.executor.seq == 1
+    b.later()
+    assert b.result(M.MAV_CMD_DO_SET_MISSION_CURRENT, -1) == M.MAV_RESULT_ACCEPTED
+    assert b.c.store.current == 1
+
+
+def test_mission_current_total_without_a_mission_is_uint16_max() -> None:
+    b = Bench()
+    assert b.c.mission_current().total == 0xFFFF
+    b.v.upload(circle_mission())
+    assert b.c.mission_current().total == len(circle_mission())
+
+
+def test_only_a_ground_station_heartbeat_feeds_the_gcs_link_failsafe() -> None:
+    """PX4 counts only MAV_TYPE_GCS heartbeats: another vehicle's or a companion's must not keep
+    the link-loss failsafe from firing."""
+    b = Bench()
+    link = GcsLink(b.c, [EndpointConfig("127.0.0.1", 0, "127.0.0.1", 9, 10.0)], clock=b.v.clock)
+    try:
+        assert b.c.gcs_watchdog.last is None
+        link.dispatch(M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, 4, 3),
+                      Peer("ep0", 2, 1), b.v.clock())
+        link.dispatch(M.MAVLink_heartbeat_message(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3),
+                      Peer("ep0", 3, 191), b.v.clock())
+        assert b.c.gcs_watchdog.last is None
+        link.dispatch(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3),
+                      GCS, b.v.clock())
+        assert b.c.gcs_watchdog.last == b.v.clock()
+    finally:
+        link.close()

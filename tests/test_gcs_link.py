@@ -175,3 +175,27 @@ def test_autopilot_refuses_bad_gcs_options(argv: list[str], capsys) -> None:
     from autopilot.main import main
     assert main(["--connect-timeout", "0.1", *argv]) == 2
     assert "error" in capsys.readouterr().err
+
+
+def test_param_set_is_echoed_to_every_ground_station() -> None:
+    """PARAM_SET: "acknowledge ... by broadcasting a PARAM_VALUE message (broadcasting ensures
+    that multiple GCS all have an up-to-date list)" (common.xml). A QGroundControl on the GCS
+    endpoint sees what a MAVSDK script on the API endpoint set; other requests stay private."""
+    v = InProcessVehicle(speedup=1e9)
+    qgc, script = Client(), Client()
+    link = GcsLink(v.commander, [EndpointConfig("127.0.0.1", 0, "127.0.0.1", qgc.port, 10.0),
+                                 EndpointConfig("127.0.0.1", 0, "127.0.0.1", script.port, 50.0)], clock=time.monotonic)
+    try:
+        api_port = link.endpoints["ep1"].address[1]
+        script.send(M.MAVLink_param_set_message(1, 1, b"MIS_SPEED", 3.0, M.MAV_PARAM_TYPE_REAL32), api_port)
+        script.send(M.MAVLink_param_request_read_message(1, 1, b"MIS_TKO_ALT", -1), api_port)
+        time.sleep(0.01)
+        step(v, link, 0.02)
+        for who in (qgc, script):
+            values = [(m.param_id, m.param_value) for m in who.drain() if m.get_type() == "PARAM_VALUE"]
+            assert ("MIS_SPEED", 3.0) in values
+            assert any(name == "MIS_TKO_ALT" for name, _ in values) == (who is script)
+    finally:
+        link.close()
+        qgc.close()
+        script.close()

@@ -241,10 +241,11 @@ class Commander:
         return mavlink.MAV_LANDED_STATE_IN_AIR
 
     def mission_current(self) -> mavlink.MAVLink_mission_current_message:
-        ex = self.executor
-        seq = ex.seq if ex is not None else self.store.current
+        """The current item (the executor keeps store.current up to date, also while a new one is
+        being set up); total UINT16_MAX without a mission, as the spec says."""
+        total = len(self.store.items) or 0xFFFF
         return mavlink.MAVLink_mission_current_message(
-            seq, len(self.store.items), self.mission_state(), 1 if self.mode == FlightMode.AUTO_MISSION else 2)
+            self.store.current, total, self.mission_state(), 1 if self.mode == FlightMode.AUTO_MISSION else 2)
 
     # --- events -----------------------------------------------------------------------
     def statustext(self, severity: int, text: str) -> None:
@@ -324,6 +325,8 @@ class Commander:
         if not (math.isfinite(altitude_m) and 0.0 < altitude_m <= MAX_ALTITUDE_M):
             self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Takeoff denied: altitude {altitude_m:g} m")
             return R_DENIED
+        if not self.detector.landed and self.last is not None:  # in the air: climb or stay, never descend
+            altitude_m = max(altitude_m, -float(self.last.state.position_ned[2]))
         self._enter(FlightMode.AUTO_TAKEOFF, Program(takeoff_phases(lambda ctx: altitude_m, yaw_deg)))
         return R_ACCEPTED
 

@@ -6,8 +6,10 @@ answered with COMMAND_ACK from component 1 carrying the same command id (MAVLINK
 Clients resend after 0.5 s up to 4 times, so handling is idempotent twice over: the
 Commander's actions are (arming when armed is ACCEPTED, a mode already set is ACCEPTED,
 MISSION_START of the item being flown does not restart it), and an identical command from
-the same sender within DEDUP_WINDOW_S is answered with the cached ACK without acting
-again. Queries (REQUEST_MESSAGE, GET_HOME_POSITION, ...) are simply answered again.
+the same sender within DEDUP_WINDOW_S, with no other command acted on in between, is
+answered with the cached ACK without acting again (hold, RTL, hold within a second: the
+second hold is flown). Queries (REQUEST_MESSAGE, GET_HOME_POSITION, ...) are simply
+answered again.
 
 Parameters as handled (MAVLink spec, plus the interop facts):
 - ARM_DISARM (400): p1 1 arm / 0 disarm, p2 21196 force (arm past the landed and mission
@@ -54,11 +56,12 @@ class Command:
     y: float
     z: float
     frame: int  # COMMAND_LONG: MAV_FRAME_GLOBAL (positions in degrees and metres AMSL, PX4's reading)
+    is_long: bool = False  # COMMAND_LONG: its frame is the reading above, not one the sender chose
 
 
 def from_long(msg: mavlink.MAVLink_command_long_message) -> Command:
     return Command(msg.command, (msg.param1, msg.param2, msg.param3, msg.param4), msg.param5, msg.param6,
-                   msg.param7, M.MAV_FRAME_GLOBAL)
+                   msg.param7, M.MAV_FRAME_GLOBAL, is_long=True)
 
 
 def from_int(msg: mavlink.MAVLink_command_int_message) -> Command:
@@ -81,7 +84,8 @@ class CommandHandler:
         self.sysid = sysid
         self.compid = compid
         self.clock = clock
-        self._recent: dict[tuple[int, int, int], tuple[Command, int, float]] = {}
+        self._recent: dict[tuple[int, int, int], tuple[Command, int, float, int]] = {}
+        self._executed = 0  # commands acted on so far (queries aside): a cached ACK is stale once it moves
         self.acks: list[tuple[int, int]] = []  # (command, result) of every ACK sent
 
     def for_us(self, target_system: int, target_component: int | None) -> bool:
@@ -105,11 +109,13 @@ class CommandHandler:
         now = self.clock()
         cached = self._recent.get(key)
         if (cmd.command not in QUERIES and cached is not None and _same(cached[0], cmd)
-                and now - cached[2] < DEDUP_WINDOW_S):
+                and now - cached[2] < DEDUP_WINDOW_S and cached[3] == self._executed):
             self._ack(peer, cmd.command, cached[1])  # a resend: same answer, no second action
             return True
         result, after = self.execute(cmd, peer)
-        self._recent[key] = (cmd, result, now)
+        if cmd.command not in QUERIES:
+            self._executed += 1  # hold, RTL, hold: the second hold is a new command, not a resend
+        self._recent[key] = (cmd, result, now, self._executed)
         self._ack(peer, cmd.command, result)
         for m in after:
             self.send(peer, m)
@@ -161,7 +167,8 @@ class CommandHandler:
             item = MissionItem(0, frame, k, x=cmd.x, y=cmd.y, z=cmd.z)
             return c.reposition(item, p4), []
         if k == M.MAV_CMD_DO_SET_MISSION_CURRENT:
-            reason = c.set_current_item(int(p1)) if math.isfinite(p1) else "no such item"
+            seq = c.store.current if p1 == -1 else int(p1) if math.isfinite(p1) else -2  # -1: the current item
+            reason = c.set_current_item(seq)
             if reason is not None:
                 c.statustext(M.MAV_SEVERITY_WARNING, f"Set current item failed: {reason}")
                 return M.MAV_RESULT_DENIED, []
@@ -191,14 +198,14 @@ class CommandHandler:
                 return M.MAV_RESULT_DENIED, []
             sched = self.schedulers[peer.link]
             iv = sched.intervals.get(mid) if mid in STREAMABLE else 0
-            interval_us = 0 if mid not in STREAMABLE else (-1 if iv is None else int(round(iv * 1e6)))
+            interval_us = 0 if mid not in STREAMABLE else (-1 if iv is None else min(int(round(iv * 1e6)), INT32_MAX))
             return M.MAV_RESULT_ACCEPTED, [M.MAVLink_message_interval_message(mid, interval_us)]
         return M.MAV_RESULT_UNSUPPORTED, []
 
     def _altitude_above_home(self, cmd: Command) -> float:
         """NAV_TAKEOFF altitude above home: COMMAND_LONG p7 as is; COMMAND_INT z in its frame."""
         z = cmd.z
-        if math.isnan(z) or cmd.frame == M.MAV_FRAME_GLOBAL:  # COMMAND_LONG (see the module docstring)
+        if math.isnan(z) or cmd.is_long:  # COMMAND_LONG p7: above home (see the module docstring)
             return z
         if cmd.frame in GLOBAL_AMSL_FRAMES:
             return z - self.telemetry.ltp.home.alt_m
@@ -218,7 +225,7 @@ class CommandHandler:
 
     def _set_interval(self, peer: Peer, p1: float, p2: float) -> int:
         mid = int(p1) if math.isfinite(p1) else -1
-        if mid not in STREAMABLE or not math.isfinite(p2):
+        if mid not in STREAMABLE or not math.isfinite(p2) or p2 > INT32_MAX:  # MESSAGE_INTERVAL: int32 µs
             return M.MAV_RESULT_DENIED
         sched = self.schedulers[peer.link]
         if p2 == 0:

@@ -170,7 +170,7 @@ class GcsLink:
         table = build_table(controller, commander.settings,
                             on_mass=lambda m: setattr(commander, "weight_N", m * controller.airframe.gravity),
                             stream_rates=rates)
-        self.params = ParamProtocol(table, self.send, self.queue, commander.statustext)
+        self.params = ParamProtocol(table, self.send, self.queue, commander.statustext, self.broadcast)
         self.missions = MissionProtocol(commander.store, self.send, deny_change=commander.deny_mission_change,
                                         check_mission=lambda items: check_reachable(items, commander.ltp),
                                         set_current=commander.set_current_item, statustext=commander.statustext,
@@ -253,7 +253,7 @@ class GcsLink:
             return  # our own, echoed
         t = msg.get_type()
         if t == "HEARTBEAT":
-            if peer.sysid != self.sysid:
+            if peer.sysid != self.sysid and msg.type == mavlink.MAV_TYPE_GCS:  # PX4: only a GCS's counts
                 self.commander.gcs_heartbeat(now)
             return
         if t in _TARGETED:

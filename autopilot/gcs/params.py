@@ -194,16 +194,20 @@ class ParamProtocol:
     """PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET over a ParamTable (no sockets).
 
     `send(peer, msg)` answers the requester; `queue(peer, msgs)` hands a burst (the list) to
-    the link, which paces it; `statustext(severity, text)` reports refusals.
+    the link, which paces it; `statustext(severity, text)` reports refusals; `broadcast(msg)`
+    sends PARAM_SET's PARAM_VALUE to every ground station, as the spec asks, so that all of
+    them see the new value (default: only the requester).
     """
 
     def __init__(self, table: ParamTable, send: Callable[[Peer, mavlink.MAVLink_message], None],
                  queue: Callable[[Peer, list[mavlink.MAVLink_message]], None],
-                 statustext: Callable[[int, str], None]) -> None:
+                 statustext: Callable[[int, str], None],
+                 broadcast: Callable[[mavlink.MAVLink_message], None] | None = None) -> None:
         self.table = table
         self.send = send
         self.queue = queue
         self.statustext = statustext
+        self.broadcast = broadcast
 
     def handle(self, msg: mavlink.MAVLink_message, peer: Peer) -> bool:
         t = msg.get_type()
@@ -221,7 +225,11 @@ class ParamProtocol:
             reason = self.table.set(name, msg.param_value)
             if reason is not None:
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, f"{name} refused: {reason}")
-            self.send(peer, self.table.message(self.table.index[name]))
+            value = self.table.message(self.table.index[name])
+            if self.broadcast is not None:
+                self.broadcast(value)
+            else:
+                self.send(peer, value)
         else:
             return False
         return True
