@@ -573,7 +573,7 @@ def cmd_bridge(args: argparse.Namespace) -> int:
         bridge.close()
         conn.close()
         session.close()
-    _log(f"published {bridge.published} samples")
+    _log(f"published {bridge.published} samples; {bridge.handler_errors} messages dropped by a handler error")
     return 0
 
 

@@ -15,6 +15,8 @@ shows up under another system id is picked up again without restarting the bridg
 from __future__ import annotations
 
 import json
+import math
+import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -28,6 +30,7 @@ from gcs_tools import telemetry_schema as schema
 DEFAULT_LINK_TIMEOUT_S = 3.0
 RESTART_BACKSTEP_S = 1.0  # time stamps going back by more than this mean the autopilot restarted
 TICK_PERIOD_S = 0.1
+MAX_ERROR_REPORTS = 10  # handler errors printed one by one; later ones are only counted
 ZENOH_MODES = ("peer", "client")
 # Streams the recorder needs, for --stream-rate (SET_MESSAGE_INTERVAL on (re)connection).
 RECORDED_MESSAGES = (32, 30, 85, 375, 350)  # LOCAL_POSITION_NED, ATTITUDE, POSITION_TARGET_LOCAL_NED,
@@ -118,6 +121,7 @@ class TelemetryBridge:
         self.log = log
         self.vehicles: dict[int, VehicleChannel] = {}
         self.published = 0
+        self.handler_errors = 0  # messages dropped because publishing them raised (a bug: reported)
         self._lock = threading.Lock()
         self._closed = False
 
@@ -158,7 +162,8 @@ class TelemetryBridge:
 
     def _publish_status(self, v: VehicleChannel, t_wall: float) -> None:
         link = {"connected": v.connected,
-                "heartbeat_age_s": max(0.0, _now() - v.last_heartbeat) if v.messages else None,
+                "heartbeat_age_s": (max(0.0, _now() - v.last_heartbeat)  # None: no HEARTBEAT heard yet
+                                    if math.isfinite(v.last_heartbeat) else None),
                 "messages": v.messages, "lost_messages": v.lost, "restarts": v.restarts,
                 "endpoint": self.endpoint}
         fields = {**v.status, "landed_state": v.landed[0], "landed": v.landed[1],
@@ -301,4 +306,10 @@ def run_bridge(conn: Any, bridge: TelemetryBridge, stop: threading.Event, durati
         if msg is None:
             conn.select(TICK_PERIOD_S if deadline is None else max(0.0, min(TICK_PERIOD_S, deadline - now)))
             continue
-        bridge.handle(msg)
+        try:
+            bridge.handle(msg)
+        except Exception as exc:  # one message the bridge cannot publish must not end the telemetry
+            bridge.handler_errors += 1
+            if bridge.handler_errors <= MAX_ERROR_REPORTS:
+                print(f"octo-gcs bridge: dropped a {msg.get_type()} that raised {exc!r} (report this)",
+                      file=sys.stderr, flush=True)

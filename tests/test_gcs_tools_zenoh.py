@@ -563,3 +563,41 @@ def test_octo_gcs_fly_bridge_publishes_while_flying(net: Net, capsys) -> None:
     assert any(p["mode"] == "AUTO.MISSION" and p["armed"] for p in statuses)
     assert [p["event"] for p in got.of("octo/1/mission")].count("reached") == 2
     assert statuses[-1]["link"]["connected"] is False  # the bridge's last word when fly ends
+
+
+def test_a_vehicle_first_heard_without_a_heartbeat_gets_a_status(net: Net, bridged: Bridged) -> None:
+    """The bridge may join a flight between two heartbeats: a MISSION_CURRENT first must publish
+    a valid status (heartbeat age null), not stop the bridge (it did: age was inf, not JSON)."""
+    got = Collector()
+    sub = net.hub.declare_subscriber("octo/1/status", got)
+    src = Source(bridged.port)
+    try:
+        src.send(mavlink.MAVLink_mission_current_message(0, 2, 1))
+        wait_until(lambda: got.of("octo/1/status"), "a status of vehicle 1")
+        assert got.of("octo/1/status")[0]["link"]["heartbeat_age_s"] is None
+        src.send(heartbeat())
+        wait_until(lambda: any(p["link"]["heartbeat_age_s"] is not None for p in got.of("octo/1/status")),
+                   "a status after the heartbeat")
+        assert bridged.thread.is_alive()
+    finally:
+        sub.undeclare()
+        src.close()
+
+
+def test_a_message_the_bridge_cannot_publish_is_dropped_and_counted(net: Net, bridged: Bridged, monkeypatch,
+                                                                    capsys) -> None:
+    handle = bridged.bridge.handle
+
+    def broken_on_mission_current(msg: Any) -> None:
+        if msg.get_type() == "MISSION_CURRENT":
+            raise ZeroDivisionError("a bug")
+        handle(msg)
+    monkeypatch.setattr(bridged.bridge, "handle", broken_on_mission_current)
+    src = Source(bridged.port)
+    try:
+        src.send(mavlink.MAVLink_mission_current_message(0, 2, 1), heartbeat())
+        wait_until(lambda: 1 in bridged.bridge.vehicles, "the heartbeat after the dropped message")
+        assert bridged.bridge.handler_errors == 1 and bridged.thread.is_alive()
+        assert "dropped a MISSION_CURRENT" in capsys.readouterr().err
+    finally:
+        src.close()
