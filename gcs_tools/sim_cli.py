@@ -220,10 +220,16 @@ def up(args: argparse.Namespace) -> int:
     from gcs_tools.sim_up import PortsBusy, run_up
     from gcs_tools.stack import StackConfig, StackPorts, shared_lockstep_core
 
+    from gcs_tools.zenoh_bridge import zenoh_config
+
     try:
         load_airframe(args.airframe)
     except AirframeError as exc:
         raise CliError(f"bad airframe: {exc}") from None
+    try:
+        zenoh_config(connect=args.zenoh_connect)  # a bad endpoint stops here, before any process starts
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
     cfg = StackConfig(ports=StackPorts.for_instance(args.instance), instance=args.instance,
                       airframe=args.airframe, profile=args.profile, seed=args.seed,
                       mass_scale=args.mass_scale, gains=args.gains, adapt=args.adapt,

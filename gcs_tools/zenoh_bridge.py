@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import sys
 import threading
 import time
@@ -61,15 +62,28 @@ def zenoh_config(mode: str = "peer", connect: Sequence[str] = (), listen: Sequen
     """
     if mode not in ZENOH_MODES:
         raise ValueError(f"zenoh mode must be one of {ZENOH_MODES}, got {mode!r}")
-    cfg = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+    try:
+        cfg = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+    except zenoh.ZError as exc:
+        raise ValueError(f"zenoh config file {config_file}: {_zenoh_reason(exc)}") from None
     cfg.insert_json5("mode", json.dumps(mode))
-    if connect:
-        cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    if listen:
-        cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    for key, endpoints in (("connect/endpoints", connect), ("listen/endpoints", listen)):
+        if endpoints:
+            try:
+                cfg.insert_json5(key, json.dumps(list(endpoints)))
+            except zenoh.ZError as exc:
+                raise ValueError(f"zenoh endpoint in {list(endpoints)}: {_zenoh_reason(exc)} "
+                                 "(an endpoint looks like tcp/192.168.1.10:7447)") from None
     if not multicast:
         cfg.insert_json5("scouting/multicast/enabled", "false")
     return cfg
+
+
+def _zenoh_reason(exc: Exception) -> str:
+    """zenoh's error text without its Rust wrapper and source locations."""
+    text = str(exc)
+    inner = re.search(r'msg: "(.*?)"', text)
+    return re.sub(r" at /\S+", "", inner.group(1) if inner else text).rstrip(".")
 
 
 def open_session(cfg: zenoh.Config) -> zenoh.Session:

@@ -601,3 +601,15 @@ def test_a_message_the_bridge_cannot_publish_is_dropped_and_counted(net: Net, br
         assert "dropped a MISSION_CURRENT" in capsys.readouterr().err
     finally:
         src.close()
+
+
+def test_a_bad_zenoh_endpoint_or_config_is_a_usage_error(tmp_path: Path, capsys) -> None:
+    with pytest.raises(ValueError, match=r"127\.0\.0\.1:7447.*tcp/192\.168\.1\.10:7447"):
+        zenoh_config(connect=["127.0.0.1:7447"])
+    with pytest.raises(ValueError, match="nonexistent.json5"):
+        zenoh_config(config_file=str(tmp_path / "nonexistent.json5"))
+    (tmp_path / "bad.json5").write_text("{ bad")
+    with pytest.raises(ValueError, match="bad.json5"):
+        zenoh_config(config_file=str(tmp_path / "bad.json5"))
+    assert gcs_cli.main(["watch", "--once", "--zenoh-connect", "127.0.0.1:7447"]) == 2
+    assert "error: zenoh endpoint" in capsys.readouterr().err

@@ -167,3 +167,8 @@ def test_options_the_runner_refuses_are_a_clean_error(tmp_path: Path, flights, c
     rc = sim_cli.main(["demo", "step", "--in-process", "--control-rate", "300", "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err
     assert rc == 2 and "whole multiple" in err and "Traceback" not in err
+
+
+def test_up_refuses_a_bad_zenoh_endpoint_before_starting_anything(capsys) -> None:
+    assert sim_cli.main(["up", "--instance", "9", "--zenoh-connect", "127.0.0.1:7447"]) == 2
+    assert "error: zenoh endpoint" in capsys.readouterr().err
