@@ -478,6 +478,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
         if given:
             raise CliError(f"--{given[0].replace('_', '-')} applies to the step and circle missions, not to a file")
         items = _read_file(args.mission, args).items
+        if not items:
+            raise CliError(f"{args.mission}: no mission items to fly")
     deadline = time.monotonic() + args.timeout
     session = bridge = None
     if args.bridge:
@@ -537,12 +539,17 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
 
 def _land_after_failure(vehicle: Vehicle) -> None:
-    """Best effort: ask an armed vehicle to land when the flight script gives up."""
+    """Best effort when the flight script gives up: disarm a vehicle still on the ground, ask
+    one in the air to land."""
     try:
-        vehicle.land()
-        _log("commanded NAV_LAND")
+        if vehicle.state.landed_state == LANDED_ON_GROUND:
+            vehicle.disarm()
+            _log("disarmed (still on the ground)")
+        else:
+            vehicle.land()
+            _log("commanded NAV_LAND")
     except VehicleError as exc:
-        _log(f"could not command NAV_LAND: {exc}")
+        _log(f"could not bring the vehicle down: {exc}")
 
 
 def _stop_on_sigterm(stop: threading.Event) -> None:

@@ -29,7 +29,7 @@ import json
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import astuple, dataclass, fields
-from decimal import ROUND_DOWN, ROUND_HALF_EVEN, Decimal, InvalidOperation
+from decimal import ROUND_DOWN, ROUND_HALF_EVEN, Decimal, DecimalException, InvalidOperation
 from pathlib import Path
 from typing import Any
 
@@ -315,12 +315,15 @@ def _xy_wire(text: str, command: int, frame: int, flavour: str) -> int:
         return INT32_MAX
     if not value.is_finite():
         raise ValueError(f"not a finite number: {text!r}")
-    if flavour == "mavproxy":
-        scaled = value * Decimal(10**7) if has_location(command) else value
-        wire = int(scaled.to_integral_value(rounding=ROUND_DOWN))
-    else:
-        scale = 10**7 if flavour == "qgc" else int(xy_scale(frame))
-        wire = int((value * Decimal(scale)).to_integral_value(rounding=ROUND_HALF_EVEN))
+    try:
+        if flavour == "mavproxy":
+            scaled = value * Decimal(10**7) if has_location(command) else value
+            wire = int(scaled.to_integral_value(rounding=ROUND_DOWN))
+        else:
+            scale = 10**7 if flavour == "qgc" else int(xy_scale(frame))
+            wire = int((value * Decimal(scale)).to_integral_value(rounding=ROUND_HALF_EVEN))
+    except DecimalException:  # beyond what a Decimal holds (1e999999999): far beyond int32 too
+        raise ValueError(f"{text.strip()} is out of range for a MISSION_ITEM_INT coordinate") from None
     if not INT32_MIN <= wire < INT32_MAX:
         raise ValueError(f"{text} is out of range for a MISSION_ITEM_INT coordinate")
     return wire
@@ -466,14 +469,21 @@ def _plan_number(value: Any, where: str, allow_null: bool = False) -> float:
         return math.nan
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise MissionFileError(f"{where}: expected a number{' or null' if allow_null else ''}, got {value!r}")
-    return float(value)
+    try:
+        number = float(value)
+    except OverflowError:  # an integer with hundreds of digits
+        raise MissionFileError(f"{where}: {str(value)[:20]}... is out of range") from None
+    if not math.isfinite(number):  # JSON's Infinity/NaN (QGroundControl writes null for unset)
+        raise MissionFileError(f"{where}: expected a finite number{' or null' if allow_null else ''}, got {value!r}")
+    return number
 
 
 def _plan_int(value: Any, where: str, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not float(value).is_integer():
-        raise MissionFileError(f"{where}: expected an integer, got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or (
+            isinstance(value, float) and not value.is_integer()):
+        raise MissionFileError(f"{where}: expected an integer, got {str(value)[:40]}")
     if not lo <= int(value) <= hi:
-        raise MissionFileError(f"{where}: must be in {lo}..{hi}, got {int(value)}")
+        raise MissionFileError(f"{where}: must be in {lo}..{hi}, got {str(int(value))[:20]}")
     return int(value)
 
 
@@ -524,6 +534,8 @@ def read_plan(path: str | Path) -> MissionFile:
         raise MissionFileError(f"{path}: not a text file ({exc.reason} at byte {exc.start})") from None
     except json.JSONDecodeError as exc:
         raise MissionFileError(f"{path}:{exc.lineno}: not valid JSON: {exc.msg}") from None
+    except RecursionError:
+        raise MissionFileError(f"{path}: JSON nested too deeply to be a plan") from None
     if not isinstance(doc, dict):
         raise MissionFileError(f"{path}: expected a JSON object at the top level")
     if doc.get("fileType") != "Plan":

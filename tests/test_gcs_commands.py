@@ -401,3 +401,12 @@ def test_only_a_ground_station_heartbeat_feeds_the_gcs_link_failsafe() -> None:
         assert b.c.gcs_watchdog.last == b.v.clock()
     finally:
         link.close()
+
+
+def test_land_while_armed_on_the_ground_disarms_as_after_a_landing() -> None:
+    """It stayed armed in AUTO.LAND for good (the descent never began on the ground)."""
+    b = Bench()
+    b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    b.later()
+    assert b.result(M.MAV_CMD_NAV_LAND, NAN, NAN, NAN, NAN, NAN, NAN, NAN) == M.MAV_RESULT_ACCEPTED
+    assert b.v.run_until(lambda: not b.c.armed, b.c.settings.disarm_after_land_s + 1.0)

@@ -240,12 +240,24 @@ def _plan_with(tmp_path: Path, edit) -> Path:
     (lambda d: d.__setitem__("fileType", "GeoFence"), r"fileType: expected 'Plan'"),
     (lambda d: d["mission"].__setitem__("version", 1), r"mission\.version: only version 2"),
     (lambda d: d["mission"].__setitem__("plannedHomePosition", [91, 0, 0]), r"plannedHomePosition: home latitude"),
+    # numbers JSON allows but no mission can hold (each gave a traceback)
+    (lambda d: d["mission"]["items"][0]["params"].__setitem__(4, math.inf), r"items\[0\]\.params\[4\]: expected a finite"),
+    (lambda d: d["mission"]["items"][0]["params"].__setitem__(4, 10**400), r"items\[0\]\.params\[4\]: .* out of range"),
+    (lambda d: d["mission"]["items"][0].__setitem__("command", 10**400), r"items\[0\]\.command: must be in 0\.\.65535"),
+    (lambda d: d["mission"].__setitem__("plannedHomePosition", [math.inf, 8, 488]), r"plannedHomePosition\[0\]"),
 ])
 def test_malformed_plan_files_name_the_item_or_key(tmp_path: Path, edit, message: str) -> None:
     path = _plan_with(tmp_path, edit)
     with pytest.raises(ms.MissionFileError, match=message) as err:
         ms.read_mission(path)
     assert str(path) in str(err.value)
+
+
+def test_plan_nested_too_deeply_is_a_mission_file_error(tmp_path: Path) -> None:
+    path = tmp_path / "deep.plan"
+    path.write_text('{"fileType": "Plan", "mission": ' + "[" * 100_000 + "]" * 100_000 + "}")
+    with pytest.raises(ms.MissionFileError, match=r"deep\.plan: JSON nested too deeply"):
+        ms.read_mission(path)
 
 
 def test_plan_that_is_not_json_names_the_line(tmp_path: Path) -> None:
@@ -268,6 +280,7 @@ GOOD_LINE = "1\t0\t3\t16\t0\t0\t0\t0\t47.39\t8.54\t10\t1"
     ("QGC WPL 110\n1\t2\t3\t16\t0\t0\t0\t0\t1\t2\t3\t1\n", r":2: current must be in 0..1"),
     ("QGC WPL 110\n1\t0\t3\t16\t0\t0\t0\t0\t1\tinf\t3\t1\n", r":2: not a finite number"),
     ("QGC WPL 110\n1\t0\t3\t16\t0\t0\t0\t0\t400\t2\t3\t1\n", r":2: 400 is out of range"),
+    ("QGC WPL 110\n1\t0\t3\t16\t0\t0\t0\t0\t1e999999999\t2\t3\t1\n", r":2: 1e999999999 is out of range"),
 ])
 def test_malformed_wpl_files_name_the_line(tmp_path: Path, text: str, message: str) -> None:
     path = tmp_path / "bad.txt"

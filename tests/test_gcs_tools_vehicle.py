@@ -41,6 +41,7 @@ class FakeConfig:
     arm_reason: str = ""
     item_time_s: float = 0.15  # how long each mission item "flies"
     disarm_at_item: int | None = None  # disarm when this item starts (a failsafe)
+    start_result: int | None = None  # answer MISSION_START / DO_SET_MODE with this instead
 
 
 class FakeAutopilot:
@@ -207,13 +208,13 @@ class FakeAutopilot:
             self.armed = msg.param1 == 1
             self._command_ack(c, mavlink.MAV_RESULT_ACCEPTED)
         elif c in (mavlink.MAV_CMD_MISSION_START, mavlink.MAV_CMD_DO_SET_MODE):
-            ok = self.armed and bool(self.mission)
+            ok = self.armed and bool(self.mission) and self.cfg.start_result is None
             if ok and self.flying_since is None:
                 self.custom_mode, self.seq = AUTO_MISSION, 0
                 self.mission_state = mavlink.MISSION_STATE_ACTIVE
                 self.landed = mavlink.MAV_LANDED_STATE_IN_AIR
                 self.flying_since = time.monotonic()
-            self._command_ack(c, mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_DENIED)
+            self._command_ack(c, mavlink.MAV_RESULT_ACCEPTED if ok else self.cfg.start_result or mavlink.MAV_RESULT_DENIED)
         elif c == mavlink.MAV_CMD_NAV_LAND:
             if self.flying_since is None:
                 self.landed = mavlink.MAV_LANDED_STATE_ON_GROUND  # lands at once
@@ -532,6 +533,27 @@ def test_octo_gcs_fly_fails_when_the_vehicle_disarms_midway(fake_for_cli, capsys
     assert _cli(port, "fly", "circle", "--timeout", "20") == 1
     err = capsys.readouterr().err
     assert "disarmed before the mission completed" in err and "commanded NAV_LAND" in err
+
+
+def test_octo_gcs_fly_disarms_a_vehicle_still_on_the_ground_when_the_start_is_refused(fake_for_cli,
+                                                                                      capsys) -> None:
+    port, start = fake_for_cli
+    fake = start(FakeConfig(start_result=mavlink.MAV_RESULT_DENIED))
+    assert _cli(port, "fly", "circle", "--timeout", "20") == 1
+    err = capsys.readouterr().err
+    assert "disarmed (still on the ground)" in err and "commanded NAV_LAND" not in err
+    assert not fake.armed  # not left armed on the ground (it was: NAV_LAND on the ground kept it armed)
+
+
+def test_octo_gcs_fly_refuses_an_empty_mission_file_before_touching_the_vehicle(fake_for_cli, tmp_path,
+                                                                                 capsys) -> None:
+    port, start = fake_for_cli
+    fake = start()
+    empty = tmp_path / "empty.waypoints"
+    empty.write_text("QGC WPL 110\n")
+    assert _cli(port, "fly", str(empty)) == 2
+    assert "no mission items to fly" in capsys.readouterr().err
+    assert "MISSION_COUNT" not in fake.received and "COMMAND_LONG" not in fake.received
 
 
 def test_octo_gcs_fly_times_out_and_lands(fake_for_cli, capsys) -> None:

@@ -335,6 +335,8 @@ class Commander:
         if self.mode == FlightMode.AUTO_LAND and self.program is not None:
             return R_ACCEPTED
         self._enter(FlightMode.AUTO_LAND, Program(land_phases(x, y, frame, yaw_deg)) if self.armed else None)
+        if self.armed and self.detector.landed:  # already down: disarm after COM_DISARM_LAND, as after a landing
+            self._landing = True
         return R_ACCEPTED
 
     def return_to_launch(self) -> int:
