@@ -345,14 +345,20 @@ class CommandTransfer(Transfer):
 
 # --- The client ----------------------------------------------------------------------------
 
+NETWORK_SCHEMES = ("udpin", "udpout", "udp", "tcp", "tcpin")
+
+
 def with_instance(connect: str, instance: int) -> str:
-    """The connection string with `instance` added to its port (PX4 SITL instance N: port + N)."""
-    if instance == 0:
-        return connect
+    """The connection string with `instance` added to its port (PX4 SITL instance N: port + N);
+    ValueError when a network port ends up outside 0-65535."""
     head, sep, port = connect.rpartition(":")
-    if not sep or not port.isdigit():
+    network = connect.partition(":")[0] in NETWORK_SCHEMES
+    if instance != 0 and (not sep or not port.isdigit()):
         raise ValueError(f"--instance needs a connection with a port, got {connect!r}")
-    return f"{head}:{int(port) + instance}"
+    if network and port.isdigit() and not 0 <= int(port) + instance <= 65535:
+        raise ValueError(f"port {int(port) + instance} of {connect!r}"
+                         f"{f' + instance {instance}' if instance else ''} is outside 0-65535")
+    return connect if instance == 0 else f"{head}:{int(port) + instance}"
 
 
 def _check_udp_port(connect: str) -> None:
@@ -384,11 +390,15 @@ def open_mavlink(connect: str, source_system: int = SCRIPT_SYSTEM_ID,
     udpin:HOST:PORT listens and answers the last sender; udpout:HOST:PORT sends first;
     tcp:HOST:PORT connects (and reconnects); serial: /dev/ttyX[,BAUD] or DEVICE:BAUD as mavutil reads it.
     """
+    try:
+        with_instance(connect, 0)  # a network port outside 0-65535
+    except ValueError as exc:
+        raise LinkError(str(exc)) from None
     _check_udp_port(connect)
     try:
         conn = mavutil.mavlink_connection(connect, source_system=source_system, source_component=source_component,
                                           dialect="common", autoreconnect=True, retries=1)
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, OverflowError) as exc:
         raise LinkError(f"cannot open {connect}: {exc}") from None
     conn.mav.robust_parsing = True
     return conn

@@ -416,6 +416,13 @@ def test_with_instance_adds_to_the_port() -> None:
     assert vh.with_instance("tcp:localhost:5760", 0) == "tcp:localhost:5760"
     with pytest.raises(ValueError):
         vh.with_instance("/dev/ttyUSB0", 1)
+    assert vh.with_instance("/dev/ttyUSB0:921600", 0) == "/dev/ttyUSB0:921600"  # a baud rate, not a port
+    for connect, instance in (("udpin:127.0.0.1:99999", 0), ("udpout:127.0.0.1:70000", 0),
+                              ("udpin:127.0.0.1:65000", 999)):
+        with pytest.raises(ValueError, match="outside 0-65535"):
+            vh.with_instance(connect, instance)
+    with pytest.raises(vh.LinkError, match="outside 0-65535"):
+        vh.open_mavlink("udpin:127.0.0.1:99999")  # it raised OverflowError from bind()
 
 
 # --- the state machines without sockets ---------------------------------------------------
