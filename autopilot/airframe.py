@@ -169,7 +169,7 @@ class _Reader:
         value = self.get(table, path)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.fail(path, f"must be a number, got {value!r}")
-        value = float(value)
+        value = self._float(value, path)
         if not math.isfinite(value):
             raise self.fail(path, f"must be finite, got {value!r}")
         if positive and value <= 0:
@@ -184,12 +184,18 @@ class _Reader:
             raise self.fail(path, f"must be a list of {n} numbers, got {value!r}")
         out = []
         for v in value:
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(self._float(v, path)):
                 raise self.fail(path, f"must hold finite numbers, got {v!r}")
             if positive and v <= 0:
                 raise self.fail(path, f"must be positive in every entry, got {v!r}")
             out.append(float(v))
         return tuple(out)
+
+    def _float(self, value: int | float, path: str) -> float:
+        try:
+            return float(value)
+        except OverflowError:  # an integer of hundreds of digits
+            raise self.fail(path, f"{str(value)[:20]}... is out of range") from None
 
 
 def parse_airframe(text: str, source: str = "<string>") -> Airframe:
@@ -226,6 +232,8 @@ def parse_airframe(text: str, source: str = "<string>") -> Airframe:
     rotors = []
     for i, rt in enumerate(rotor_tables):
         where = f"rotor[{i}]"
+        if not isinstance(rt, dict):
+            raise rd.fail("rotor", f"must be [[rotor]] tables, got {rotor_tables!r}"[:120], leaf="rotor")
         pos = rd.vector(rt, f"{where}.position_m", 3)
         spin = rd.get(rt, f"{where}.spin")
         if spin not in (1, -1) or isinstance(spin, bool):

@@ -90,6 +90,8 @@ def test_round_trip_text_gives_the_same_airframe(tmp_path: Path) -> None:
     ('command_law = "linear_speed"', 'command_law = "cubic"', "rotor_model.command_law"),
     ("gravity_m_s2 = 9.81", 'gravity_m_s2 = "9.81"', "environment.gravity_m_s2"),
     ("[environment]\ngravity_m_s2 = 9.81\n", "", "environment"),
+    ("mass_kg = 3.2", "mass_kg = 1" + "0" * 400, "mass_properties.mass_kg"),  # gave an OverflowError traceback
+    ("[0.02512, 0.02512, 0.04265]", "[0.02512, 1" + "0" * 400 + ", 0.04265]", "mass_properties.inertia_kg_m2"),
 ])
 def test_bad_value_names_the_key_and_the_file(tmp_path: Path, old: str, new: str, key: str) -> None:
     path = write(tmp_path, replace_once(DEFAULT_TEXT, old, new))
@@ -134,6 +136,13 @@ def test_rank_deficient_geometry_is_refused(tmp_path: Path, mangle) -> None:
     with pytest.raises(AirframeError, match=r"rank [0-3], need 4") as err:
         load_airframe(path)
     assert "'rotor'" in str(err.value) and str(path) in str(err.value)
+
+
+def test_rotors_as_an_array_instead_of_tables_name_the_key_and_line(tmp_path: Path) -> None:
+    path = write(tmp_path, "rotor = [1, 2, 3, 4]\n" + re.sub(r"(?s)\[\[rotor\]\].*", "", DEFAULT_TEXT))
+    with pytest.raises(AirframeError, match=r":1: key 'rotor': must be \[\[rotor\]\] tables") as err:
+        load_airframe(path)
+    assert str(path) in str(err.value)
 
 
 def test_bad_toml_syntax_names_the_line(tmp_path: Path) -> None:
