@@ -48,7 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "serial:DEVICE:BAUD (default: %(default)s)")
     p.add_argument("--demo", choices=DEMOS, default=None,
                    help="arm and fly the paper's Case 1 (step) or Case 2 (circle) from the first state, "
-                        "without the GCS link")
+                        "without the GCS link (default: none, the GCS link decides)")
     p.add_argument("--gcs", action="append", default=None, metavar="udp:BIND_HOST:BIND_PORT:REMOTE_HOST:REMOTE_PORT[:HZ]",
                    help="a GCS-link endpoint: bind here, send to the remote until someone talks, then "
                         "answer the last talker; HZ = rate of the control streams (default 50); repeatable, "
@@ -80,7 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="home, for simulators that send only HIL_STATE_QUATERNION (default: "
                         f"{DEFAULT_HOME.lat_deg},{DEFAULT_HOME.lon_deg},{DEFAULT_HOME.alt_m})")
     p.add_argument("--log", metavar="FILE", default=None,
-                   help="write the flight's time series (timeseries.csv format) on exit")
+                   help="write the flight's time series (timeseries.csv format) on exit (default: none)")
     p.add_argument("--all-streams", dest="trim_streams", action="store_false",
                    help="keep every simulator stream (default: once ODOMETRY arrives, ask the simulator "
                         "with SET_MESSAGE_INTERVAL to stop HIL_SENSOR and HIL_STATE_QUATERNION, unused here)")
@@ -125,6 +125,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                            else default_endpoints(args.instance))
         if args.cpu is not None:
             pin_to_cpu(args.cpu)
+        if args.log:
+            Path(args.log).open("w").close()  # fail now, not after the flight, if it cannot be written
     except (ValueError, AirframeError, OSError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
@@ -181,7 +183,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"bad crc {lc.bad_crc}, bad frames {lc.bad_frames}, unknown {lc.unknown}; states accepted "
             f"{c.accepted}, duplicates {c.duplicates}, rejected {c.rejected} {c.reasons or ''}")
         if args.log and loop.recorder is not None:
-            write_log(Path(args.log), loop)
+            try:
+                write_log(Path(args.log), loop)
+            except OSError as exc:  # the disk filled or the folder went during the flight
+                log(f"error: cannot write {args.log}: {exc}")
     if runner.unreachable:
         log("error: could not reach the simulator")
         return 1

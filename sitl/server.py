@@ -662,7 +662,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "0 = off (default: %(default)g)")
     p.add_argument("--reset-on-connect", action="store_true",
                    help="put the vehicle back on the ground at t = 0 for every new connection")
-    p.add_argument("--log", metavar="FILE", default=None, help="write the plant's truth (plant.csv)")
+    p.add_argument("--log", metavar="FILE", default=None,
+                   help="write the plant's truth (plant.csv format) to FILE (default: none)")
     p.add_argument("--status-interval", type=float, default=5.0, metavar="S",
                    help="seconds between status lines (default: %(default)s)")
     p.add_argument("--resend-timeout", type=float, default=0.5, metavar="S",
@@ -691,6 +692,8 @@ def options_from_args(args: argparse.Namespace) -> ServerOptions:
         value = getattr(args, name)
         if value > args.sensor_rate:
             raise ValueError(f"--{name.replace('_', '-')} {value:g} exceeds --sensor-rate {args.sensor_rate:g}")
+    if args.seed < 0:  # numpy's generators take seeds >= 0
+        raise ValueError(f"--seed must be an integer >= 0, got {args.seed}")
     return ServerOptions(
         listen=parse_endpoint(args.listen, default_scheme="tcpin"),
         airframe_path=args.airframe, profile=args.profile, seed=args.seed,
@@ -714,6 +717,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         config.exchange_usec()
         if args.cpu is not None:
             pin_to_cpu(args.cpu)
+        log = PlantLog(Path(opts.log_path), airframe.n_rotors) if opts.log_path else None
     except (ValueError, AirframeError, OSError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
@@ -726,9 +730,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         link = open_link(opts.listen)
     except OSError as exc:
         print(f"{PROG}: error: cannot open {opts.listen}: {exc}", file=sys.stderr)
+        if log is not None:
+            log.close()
         return 2
     port = MavlinkPort(link, SIM_SYSID, SIM_COMPID)
-    log = PlantLog(Path(opts.log_path), airframe.n_rotors) if opts.log_path else None
     server = SimulatorServer(session, port, opts, log)
     signal.signal(signal.SIGINT, server.stop)
     signal.signal(signal.SIGTERM, server.stop)

@@ -225,7 +225,8 @@ def test_an_unreachable_simulator_is_an_error(tmp_path):
 
 
 def test_bad_options_exit_with_2(tmp_path):
-    for args in (["--sim", "tcp:127.0.0.1"], ["--rate", "0"], ["--demo", "loop"], ["--epsilon", "-1"]):
+    for args in (["--sim", "tcp:127.0.0.1"], ["--rate", "0"], ["--demo", "loop"], ["--epsilon", "-1"],
+                 ["--log", str(tmp_path / "no" / "such" / "dir.csv")]):  # refused before the flight, not after
         done = subprocess.run([sys.executable, "-m", "autopilot.main", *args], capture_output=True,
                               text=True, timeout=WAIT_S)
         assert done.returncode == 2, args

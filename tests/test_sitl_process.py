@@ -326,7 +326,8 @@ def test_signals_stop_it_cleanly(tmp_path, sig):
 
 
 @pytest.mark.parametrize("args", [["--rate", "1000", "--sensor-rate", "300"], ["--listen", "tcpin:nowhere"],
-                                  ["--speed", "-1"], ["--home", "1,2"], ["--airframe", "/nonexistent.toml"]])
+                                  ["--speed", "-1"], ["--home", "1,2"], ["--airframe", "/nonexistent.toml"],
+                                  ["--seed", "-1"], ["--log", "/nonexistent/dir/plant.csv"]])
 def test_bad_options_exit_with_2(args):
     argv = [sys.executable, "-m", "sitl.server", *args]
     done = subprocess.run(argv, capture_output=True, text=True, timeout=WAIT_S)
