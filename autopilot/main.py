@@ -57,12 +57,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--instance", type=int, default=0, metavar="N",
                    help="add N to the four default GCS ports and use system id 1 + N (default: %(default)s)")
     p.add_argument("--no-gcs", dest="gcs_link", action="store_false",
-                   help="no GCS link (the vehicle then stays disarmed unless --demo)")
+                   help="no GCS link (the vehicle then stays disarmed unless --demo; default: the GCS link is on)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S seconds of flight (default: run until interrupted)")
     p.add_argument("--realtime", action="store_true",
                    help="run on the monotonic clock at the fixed rate instead of answering each "
-                        "state message (lockstep)")
+                        "state message (default: lockstep, answering each state)")
     p.add_argument("--speed", type=float, default=1.0, metavar="F",
                    help="with --realtime: the simulator's speed factor (default: %(default)s)")
     p.add_argument("--rate", type=float, default=500.0, metavar="HZ",

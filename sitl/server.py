@@ -648,7 +648,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--home", default=None, metavar="LAT,LON,ALT",
                    help=f"home position, deg, deg, m AMSL (default: {DEFAULT_HOME.lat_deg},"
                         f"{DEFAULT_HOME.lon_deg},{DEFAULT_HOME.alt_m})")
-    p.add_argument("--realtime", action="store_true", help="pace by the wall clock instead of lockstep")
+    p.add_argument("--realtime", action="store_true", help="pace by the wall clock instead of lockstep (default: lockstep)")
     p.add_argument("--speed", type=float, default=1.0, metavar="F",
                    help="with --realtime: run F times faster than real time (default: %(default)s)")
     p.add_argument("--max-lag-ms", type=float, default=100.0, metavar="MS",
@@ -661,7 +661,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ESC_STATUS updates (two messages each, rotors 1-4 and 5-8) per simulated second, "
                         "0 = off (default: %(default)g)")
     p.add_argument("--reset-on-connect", action="store_true",
-                   help="put the vehicle back on the ground at t = 0 for every new connection")
+                   help="put the vehicle back on the ground at t = 0 for every new connection (default: off)")
     p.add_argument("--log", metavar="FILE", default=None,
                    help="write the plant's truth (plant.csv format) to FILE (default: none)")
     p.add_argument("--status-interval", type=float, default=5.0, metavar="S",
