@@ -23,7 +23,7 @@ from autopilot.absmc import AbsmcController
 from autopilot.airframe import AirframeError, load_airframe
 from autopilot.gains import PRESETS
 from autopilot.gcs.commander import Commander
-from autopilot.gcs.link import EndpointConfig, GcsLink, default_endpoints
+from autopilot.gcs.link import MAX_INSTANCE, EndpointConfig, GcsLink, default_endpoints
 from autopilot.gcs.link import parse_endpoint as parse_gcs_endpoint
 from autopilot.gcs.telemetry import loop_timing
 from autopilot.geodesy import DEFAULT_HOME, LocalTangentPlane, parse_home
@@ -117,8 +117,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         airframe = load_airframe(args.airframe)
         controller = AbsmcController(airframe, gains=args.gains, rate_hz=args.rate,
                                      adapt=args.adapt, epsilon=args.epsilon)
-        if not 0 <= args.instance <= 200:
-            raise ValueError(f"--instance must be in 0..200, got {args.instance}")
+        if not 0 <= args.instance <= MAX_INSTANCE:
+            raise ValueError(f"--instance must be in 0..{MAX_INSTANCE}, got {args.instance}")
         if args.demo and args.gcs:
             raise ValueError("--demo flies without the GCS link: drop --gcs")
         endpoints: list[EndpointConfig] = ([parse_gcs_endpoint(e) for e in args.gcs] if args.gcs

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from autopilot.airframe import AirframeError, load_airframe
+from autopilot.gcs.link import MAX_INSTANCE
 from autopilot.gains import PRESETS
 from autopilot.timeseries import read_csv, write_csv
 from gcs_tools.runs.figures import make_figures
@@ -62,6 +63,18 @@ def _non_negative_float(text: str) -> float:
 
 def _non_negative_int(text: str) -> int:
     return _parse_number(text, int, lambda v: v >= 0, "an integer >= 0")
+
+
+def _positive_int(text: str) -> int:
+    return _parse_number(text, int, lambda v: v > 0, "a positive integer")
+
+
+def _probability(text: str) -> float:
+    return _parse_number(text, float, lambda v: 0 <= v < 1, "a probability in [0, 1)")
+
+
+def _instance(text: str) -> int:
+    return _parse_number(text, int, lambda v: 0 <= v <= MAX_INSTANCE, f"an integer in 0..{MAX_INSTANCE}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -108,13 +121,13 @@ def _add_hil_parser(sub: Any) -> None:
                     "link budget first and refuses rates the line cannot carry.")
     hil.add_argument("case", choices=CASES, nargs="?", default="circle",
                      help="the paper case to fly (default: %(default)s)")
-    hil.add_argument("--baud", metavar="BAUD", type=int, default=921600,
+    hil.add_argument("--baud", metavar="BAUD", type=_positive_int, default=921600,
                      help="line rate, 8N1 (default: %(default)s)")
     hil.add_argument("--latency-ms", metavar="MS", type=_non_negative_float, default=2.0,
                      help="one-way latency of the emulated line (default: %(default)s)")
     hil.add_argument("--jitter-ms", metavar="MS", type=_non_negative_float, default=1.0,
                      help="extra delay, uniform in [0, MS], per frame (default: %(default)s)")
-    hil.add_argument("--loss", metavar="P", type=_non_negative_float, default=0.01,
+    hil.add_argument("--loss", metavar="P", type=_probability, default=0.01,
                      help="probability that a MAVLink frame is lost on the line (default: %(default)s)")
     hil.add_argument("--sensor-rate", metavar="HZ", type=_positive_float, default=None,
                      help="state messages per second, dividing 1000 (default: the fastest the line carries)")
@@ -205,7 +218,7 @@ def _add_up_parser(sub: Any) -> None:
                          "two processes go; timeouts towards ground stations count wall time either way)")
     up.add_argument("--speed", metavar="F", type=_positive_float, default=1.0,
                     help="with --realtime: run F times faster than real time (default: %(default)s)")
-    up.add_argument("--instance", metavar="N", type=_non_negative_int, default=0,
+    up.add_argument("--instance", metavar="N", type=_instance, default=0,
                     help="offset every port by N and use system id 1 + N, for several vehicles; in "
                          "lockstep its plant and autopilot share the N-th allowed CPU (default: %(default)s)")
     up.add_argument("--no-bridge", dest="bridge", action="store_false",
@@ -361,16 +374,15 @@ def demo(args: argparse.Namespace) -> int:
         cfg = make_config(args)
     except ValueError as exc:
         raise CliError(f"bad option: {exc}") from None
+    if args.in_process and args.realtime:
+        raise CliError("--realtime needs the processes: drop --in-process")
+    if args.in_process and args.sim_link_only:
+        raise CliError("--in-process and --sim-link-only exclude each other")
     out = Path(args.out) if args.out is not None else _default_out(args.case)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise CliError(f"cannot create output directory {out}: {exc.strerror}") from None
-
-    if args.in_process and args.realtime:
-        raise CliError("--realtime needs the processes: drop --in-process")
-    if args.in_process and args.sim_link_only:
-        raise CliError("--in-process and --sim-link-only exclude each other")
     clock = "real time" if args.realtime else "lockstep"
     mode = ("in-process" if args.in_process else
             f"simulator link only, {clock}" if args.sim_link_only else f"whole stack, {clock}")

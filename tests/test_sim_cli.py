@@ -123,7 +123,7 @@ def test_realtime_needs_the_two_processes(tmp_path: Path, flights, capsys) -> No
     rc = sim_cli.main(["demo", "step", "--in-process", "--realtime", "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err
     assert rc == 2 and "--realtime" in err and "--in-process" in err
-    assert flights == []
+    assert flights == [] and not (tmp_path / "o").exists()  # refused before anything is written
 
 
 def test_bad_numbers_are_usage_errors(capsys) -> None:
@@ -132,6 +132,12 @@ def test_bad_numbers_are_usage_errors(capsys) -> None:
             sim_cli.main(["demo", "step", "--in-process", *argv])
         assert exit_info.value.code == 2
         assert f"argument {argv[0]}: must be" in capsys.readouterr().err
+    for argv in (["up", "--instance", "201"], ["up", "--instance", "70000"], ["hil", "--baud", "0"],
+                 ["hil", "--loss", "2"]):  # an OverflowError, a late child failure, a ZeroDivisionError, ...
+        with pytest.raises(SystemExit) as exit_info:
+            sim_cli.main(argv)
+        assert exit_info.value.code == 2
+        assert f"argument {argv[1]}: must be" in capsys.readouterr().err
 
 
 class FakeTty(io.StringIO):

@@ -37,6 +37,7 @@ from autopilot.sim_link_messages import encode, new_codec
 GCS_BIND_PORT, GCS_REMOTE_PORT, GCS_RATE_HZ = 18570, 14550, 10.0
 API_BIND_PORT, API_REMOTE_PORT, API_RATE_HZ = 14580, 14540, 50.0
 HEARTBEAT_PERIOD_S = 1.0
+MAX_INSTANCE = 200  # --instance N: system id 1 + N, every port + N
 MAX_DATAGRAMS_PER_POLL = 64
 MAX_DATAGRAM = 1472  # bytes: one Ethernet MTU of UDP payload
 BURST = 20
