@@ -37,6 +37,7 @@ REQUIRED_TOPICS = ("position", "attitude", "reference", "actuators")
 TIME_ORIGINS = ("reference", "first", "none")
 CHANNELS = schema.CONTROLLER_CHANNELS
 REFERENCE_TOLERANCE = 1e-9
+MOVING_REFERENCE_M_S = 0.01  # guess_case: the paper's circle moves x at up to 0.157 m/s
 
 
 def _f(v: Any) -> float:
@@ -221,7 +222,11 @@ class Recorder:
 
 
 def guess_case(columns: dict[str, np.ndarray]) -> str:
-    """'circle' when the x reference still moves over the last second, else 'step'."""
+    """'circle' when the x reference moves through most of the recording (a circle's does, but
+    near its turning points), else 'step' (it moves once, for a few seconds at most). Judged on
+    the whole recording: one that ends with a landing holds x still at its end."""
     t, x_ref = columns["t"], columns["x_ref"]
-    last = t >= t[-1] - 1.0
-    return "circle" if float(np.ptp(x_ref[last])) > REFERENCE_TOLERANCE else "step"
+    if len(t) < 3:
+        return "step"
+    moving = np.abs(np.gradient(x_ref, t)) > MOVING_REFERENCE_M_S
+    return "circle" if float(np.mean(moving)) > 0.5 else "step"

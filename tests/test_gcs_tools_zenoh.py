@@ -613,3 +613,16 @@ def test_a_bad_zenoh_endpoint_or_config_is_a_usage_error(tmp_path: Path, capsys)
         zenoh_config(config_file=str(tmp_path / "bad.json5"))
     assert gcs_cli.main(["watch", "--once", "--zenoh-connect", "127.0.0.1:7447"]) == 2
     assert "error: zenoh endpoint" in capsys.readouterr().err
+
+
+def test_guess_case_judges_the_whole_recording() -> None:
+    """A circle mission that ends with a landing holds x still at its end: it is still a circle
+    (octo-gcs record --until-landed called such a recording 'step' and scored it as one)."""
+    from autopilot.references import paper_case, sample_trajectory
+    t = np.arange(0.0, 46.0, 0.02)
+    circle = sample_trajectory(paper_case("circle"), np.minimum(t, 40.0))  # then 6 s of landing in place
+    assert guess_case({"t": t, "x_ref": circle[:, 0]}) == "circle"
+    step = sample_trajectory(paper_case("step"), t)
+    assert guess_case({"t": t, "x_ref": step[:, 0]}) == "step"
+    smooth = np.clip((t - 2.0) / 3.0, 0.0, 1.0)  # a smooth 1 m move, then hold
+    assert guess_case({"t": t, "x_ref": smooth}) == "step"
