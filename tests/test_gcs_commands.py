@@ -410,3 +410,18 @@ def test_land_while_armed_on_the_ground_disarms_as_after_a_landing() -> None:
     b.later()
     assert b.result(M.MAV_CMD_NAV_LAND, NAN, NAN, NAN, NAN, NAN, NAN, NAN) == M.MAV_RESULT_ACCEPTED
     assert b.v.run_until(lambda: not b.c.armed, b.c.settings.disarm_after_land_s + 1.0)
+
+
+def test_change_speed_lasts_until_the_mode_changes_and_minus_two_restores_the_parameter() -> None:
+    """MAV_CMD_DO_CHANGE_SPEED: "The value persists until it is overridden or there is a mode
+    change"; −2 "return to default vehicle speed". It used to overwrite MIS_SPEED for good."""
+    b = Bench()
+    fly = lambda: b.c.context(b.v.plant.measured()).settings  # noqa: E731 - the settings as flown
+    assert b.result(M.MAV_CMD_DO_CHANGE_SPEED, 1, 3.0, -1) == M.MAV_RESULT_ACCEPTED
+    assert b.result(M.MAV_CMD_DO_CHANGE_SPEED, 2, 0.5, -1) == M.MAV_RESULT_ACCEPTED
+    assert (fly().cruise_speed, fly().climb_speed) == (3.0, 0.5) and b.c.settings.cruise_speed == 1.0
+    assert b.result(M.MAV_CMD_DO_CHANGE_SPEED, 1, -2.0, -1) == M.MAV_RESULT_ACCEPTED
+    assert (fly().cruise_speed, fly().climb_speed) == (1.0, 0.5)
+    b.c.set_mode(FlightMode.POSCTL)
+    assert fly().climb_speed == 1.0  # a mode change ends it
+    assert b.result(M.MAV_CMD_DO_CHANGE_SPEED, 1, 99.0, -1) == M.MAV_RESULT_DENIED

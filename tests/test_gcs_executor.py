@@ -144,9 +144,13 @@ def test_waypoint_mission_is_smooth_and_reports_every_item() -> None:
     v.commander.arm()
     k0 = v.k
     v.commander.start_mission(0)
+    assert v.run_until(lambda: v.commander.store.current == 2, 60.0)
+    assert v.commander.speeds.cruise_speed == 2.0  # DO_CHANGE_SPEED holds for the rest of the mission
+    assert v.commander.context(v.plant.measured()).settings.cruise_speed == 2.0
     assert v.run_until(lambda: not v.commander.armed, 120.0)
     assert v.reached() == [0, 1, 2, 3, 4, 5]
-    assert v.commander.settings.cruise_speed == 2.0
+    assert v.commander.settings.cruise_speed == 1.0  # the parameter MIS_SPEED is untouched
+    assert v.commander.speeds.cruise_speed is None  # the mode changed when the mission ended
     ref = np.array(v.log_ref[k0 + 1:])
     air = ref[:, 2] < 0.0  # after touchdown the reference is ground idle, below the vehicle
     # C2: no jumps in position, velocity or acceleration from one tick to the next

@@ -35,8 +35,8 @@ from autopilot.gcs import offboard
 from autopilot.gcs.failsafe import LandDetector, Watchdog
 from autopilot.gcs.mission import MAX_ALTITUDE_M, MAX_RANGE_M, MissionItem, MissionStore
 from autopilot.gcs.mission_executor import (Context, FlightSettings, HoldForever, MissionExecutor, Move, Program,
-                                            check_reachable, land_phases, rest_at, rtl_phases, target_ned,
-                                            takeoff_phases)
+                                            SpeedOverrides, check_reachable, land_phases, rest_at, rtl_phases,
+                                            target_ned, takeoff_phases)
 from autopilot.gcs.modes import FlightMode
 from autopilot.geodesy import LocalTangentPlane
 from autopilot.state import VehicleState
@@ -87,7 +87,8 @@ class Commander:
                  settings: FlightSettings | None = None, clock: Callable[[], float] = time.monotonic) -> None:
         self.controller = controller
         self.ltp = ltp
-        self.settings = settings or FlightSettings()
+        self.settings = settings or FlightSettings()  # the parameters
+        self.speeds = SpeedOverrides()  # DO_CHANGE_SPEED over them, until the mode changes
         self.clock = clock
         self.store = MissionStore()
         self.detector = LandDetector()
@@ -170,7 +171,7 @@ class Commander:
         return self._ref.copy() if self._ref is not None else np.zeros(12)
 
     def context(self, state: VehicleState) -> Context:
-        return Context(state, self.detector.landed, self.settings, self.ltp)
+        return Context(state, self.detector.landed, self.settings, self.ltp, self.speeds)
 
     @property
     def landing_descent(self) -> bool:
@@ -451,6 +452,7 @@ class Commander:
         self.mode = mode
         self.program = program
         if changed:
+            self.speeds.clear()
             self.statustext(mavlink.MAV_SEVERITY_INFO, f"Mode {mode.label}")
             self._mission_current_changed()
 

@@ -174,15 +174,9 @@ class CommandHandler:
                 return M.MAV_RESULT_DENIED, []
             return M.MAV_RESULT_ACCEPTED, []
         if k == M.MAV_CMD_DO_CHANGE_SPEED:
-            if not (math.isfinite(p2) and 0.0 < p2 <= MAX_SPEED_M_S):
-                return (M.MAV_RESULT_ACCEPTED if p2 in (-1.0, -2.0) else M.MAV_RESULT_DENIED), []
-            s = c.settings
-            if p1 == 2:
-                s.climb_speed = p2
-            elif p1 == 3:
-                s.descent_speed = p2
-            else:
-                s.cruise_speed = p2
+            if not (p2 in (-1.0, -2.0) or (math.isfinite(p2) and 0.0 < p2 <= MAX_SPEED_M_S)):
+                return M.MAV_RESULT_DENIED, []
+            c.speeds.set(p1, p2)  # until the mode changes; MIS_SPEED & co. stay as they are
             return M.MAV_RESULT_ACCEPTED, []
         if k == M.MAV_CMD_GET_HOME_POSITION:
             return self._request(M.MAVLINK_MSG_ID_HOME_POSITION)

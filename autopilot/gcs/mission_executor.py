@@ -21,6 +21,7 @@ the flight core's references verbatim.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -60,13 +61,46 @@ class FlightSettings:
 
 
 @dataclass
+class SpeedOverrides:
+    """DO_CHANGE_SPEED's speeds over the MIS_* parameters, which it leaves alone. The spec
+    (MAV_CMD_DO_CHANGE_SPEED): "The value persists until it is overridden or there is a mode
+    change"; speed −1 changes nothing, −2 returns to the default (here: the parameter)."""
+
+    cruise_speed: float | None = None
+    climb_speed: float | None = None
+    descent_speed: float | None = None
+
+    def set(self, kind: float, speed: float) -> None:
+        """p1 kind (0/1 or NaN: cruise, 2 climb, 3 descent), p2 speed in m/s (> 0, −1 or −2)."""
+        name = ("climb_speed" if kind == 2 else "descent_speed" if kind == 3 else "cruise_speed")
+        if speed == -2.0:
+            setattr(self, name, None)
+        elif speed > 0.0:
+            setattr(self, name, speed)
+
+    def clear(self) -> None:
+        self.cruise_speed = self.climb_speed = self.descent_speed = None
+
+    def applied_to(self, settings: FlightSettings) -> FlightSettings:
+        """The settings as flown: `settings` itself, or a copy with the overridden speeds."""
+        changed = {k: v for k, v in vars(self).items() if v is not None}
+        return dataclasses.replace(settings, **changed) if changed else settings
+
+
+@dataclass
 class Context:
-    """What phases may look at: the latest state, landed flag, settings and geometry."""
+    """What phases may look at: the latest state, landed flag, the parameters, geometry, and
+    DO_CHANGE_SPEED's overrides; `settings` is what to fly by (the two combined)."""
 
     state: VehicleState
     landed: bool
-    settings: FlightSettings
+    parameters: FlightSettings
     ltp: LocalTangentPlane
+    speeds: SpeedOverrides = dataclasses.field(default_factory=SpeedOverrides)
+
+    @property
+    def settings(self) -> FlightSettings:
+        return self.speeds.applied_to(self.parameters)
 
 
 def rest_at(ref: np.ndarray) -> np.ndarray:
@@ -250,7 +284,7 @@ class LoiterTurns(Phase):
 
 
 class SetSpeed(Phase):
-    """DO_CHANGE_SPEED: changes a settings speed and finishes at once."""
+    """DO_CHANGE_SPEED: overrides a speed (SpeedOverrides) and finishes at once."""
 
     def __init__(self, kind: float, speed: float) -> None:
         self.kind = kind
@@ -258,15 +292,7 @@ class SetSpeed(Phase):
         self.reached = True
 
     def build(self, ref: np.ndarray, ctx: Context) -> segments.Hold:
-        if self.speed > 0:
-            s = ctx.settings
-            kind = 1 if math.isnan(self.kind) else int(self.kind)
-            if kind in (0, 1):
-                s.cruise_speed = self.speed
-            elif kind == 2:
-                s.climb_speed = self.speed
-            else:
-                s.descent_speed = self.speed
+        ctx.speeds.set(self.kind, self.speed)  # for the phases after this one, until the mode changes
         return segments.Hold(ref)
 
     def finished(self, t: float, ctx: Context) -> bool:
