@@ -624,7 +624,7 @@ class WatchConsole:
         for sid in sorted(latest):
             t = latest[sid]
             st, pos, ref = t.get("status", {}), t.get("position"), t.get("reference")
-            parts = [f"{schema.KEY_ROOT}/{sid}", f"{st.get('mode', '?'):<13}",
+            parts = [f"{schema.KEY_ROOT}/{sid}", f"{st.get('mode') or '?':<13}",
                      "armed   " if st.get("armed") else "disarmed", f"{st.get('landed', '?'):<9}"]
             m = st.get("mission") or {}
             if m.get("total"):

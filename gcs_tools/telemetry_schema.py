@@ -214,6 +214,12 @@ def convert(msg: Any) -> tuple[str, float | None, Fields] | None:
     return topic, stamp(msg) if stamp is not None else None, fields(msg)
 
 
+# A status published before the vehicle's first HEARTBEAT (the bridge joined between two):
+# the same keys, unknown.
+NO_HEARTBEAT_FIELDS: Fields = {"armed": None, "mode": None, "custom_mode": None, "base_mode": None,
+                               "system_status": None, "mav_type": None, "autopilot": None}
+
+
 def heartbeat_fields(msg: Any) -> Fields:
     """Status fields from an autopilot HEARTBEAT."""
     return {

@@ -105,7 +105,7 @@ class VehicleChannel:
     sysid: int
     publishers: dict[str, zenoh.Publisher] = field(default_factory=dict)
     latest: dict[str, bytes] = field(default_factory=dict)
-    status: dict[str, Any] = field(default_factory=dict)
+    status: dict[str, Any] = field(default_factory=lambda: dict(schema.NO_HEARTBEAT_FIELDS))
     mission: dict[str, Any] = field(default_factory=lambda: {"seq": None, "total": None, "state": "unknown",
                                                             "reached": None})
     landed: tuple[int, str] = (0, "undefined")

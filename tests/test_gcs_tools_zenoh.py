@@ -574,7 +574,8 @@ def test_a_vehicle_first_heard_without_a_heartbeat_gets_a_status(net: Net, bridg
     try:
         src.send(mavlink.MAVLink_mission_current_message(0, 2, 1))
         wait_until(lambda: got.of("octo/1/status"), "a status of vehicle 1")
-        assert got.of("octo/1/status")[0]["link"]["heartbeat_age_s"] is None
+        first = got.of("octo/1/status")[0]
+        assert first["link"]["heartbeat_age_s"] is None and first["mode"] is None and first["armed"] is None
         src.send(heartbeat())
         wait_until(lambda: any(p["link"]["heartbeat_age_s"] is not None for p in got.of("octo/1/status")),
                    "a status after the heartbeat")
@@ -582,6 +583,9 @@ def test_a_vehicle_first_heard_without_a_heartbeat_gets_a_status(net: Net, bridg
     finally:
         sub.undeclare()
         src.close()
+    console = gcs_cli.WatchConsole()  # and octo-gcs watch shows such a status
+    console.latest[1] = {"status": first}
+    assert "octo/1" in console.lines()[0] and "?" in console.lines()[0]
 
 
 def test_a_message_the_bridge_cannot_publish_is_dropped_and_counted(net: Net, bridged: Bridged, monkeypatch,
