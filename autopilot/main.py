@@ -55,7 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "replaces the default pair udp:127.0.0.1:18570:127.0.0.1:14550:10 and "
                         "udp:127.0.0.1:14580:127.0.0.1:14540:50")
     p.add_argument("--instance", type=int, default=0, metavar="N",
-                   help="add N to the four default GCS ports and use system id 1 + N (default: %(default)s)")
+                   help="add N to the default GCS ports but the ground stations' 14550, and use system id "
+                        "1 + N, as PX4 SITL instances do (default: %(default)s)")
     p.add_argument("--no-gcs", dest="gcs_link", action="store_false",
                    help="no GCS link (the vehicle then stays disarmed unless --demo; default: the GCS link is on)")
     p.add_argument("--duration", type=float, default=None, metavar="S",

@@ -91,7 +91,8 @@ def _mavlink_options() -> argparse.ArgumentParser:
                         "or a serial device; the autopilot's API endpoint sends to 14540, its ground-station "
                         "endpoint to 14550 (default: %(default)s)")
     g.add_argument("--instance", metavar="N", type=_instance, default=0,
-                   help="autopilot instance N: adds N to the --connect port, as PX4 SITL instances do "
+                   help="autopilot instance N: adds N to the --connect port, as PX4 SITL's API ports are "
+                        "offset (the ground stations' 14550 is every instance's: there, pick one with --sysid) "
                         "(default: %(default)s)")
     g.add_argument("--sysid", metavar="ID", type=_sysid, default=None,
                    help="the vehicle's MAVLink system id (default: the first autopilot heard)")

@@ -6,7 +6,7 @@ by the instance number) and for `octo-sim demo` (ports the OS picks free, so a d
 clashes with a stack that is already up).
 
     octo-sitl  tcpin:127.0.0.1:4560+N  ◀── simulator link ──▶  octo-autopilot
-    octo-autopilot  udp 18570+N → 14550+N  ground stations (QGroundControl, MAVProxy)
+    octo-autopilot  udp 18570+N → 14550    ground stations (QGroundControl, MAVProxy; all instances)
                     udp 14580+N → 14540+N  APIs (MAVSDK, octo-gcs scripts)
                     udp 14590+N → 14560+N  the zenoh bridge (octo-gcs bridge)
     octo-gcs bridge  zenoh peer, listening on tcp/127.0.0.1:7447+N (plus any --zenoh-connect)
@@ -40,8 +40,9 @@ class StackPorts:
 
     @classmethod
     def for_instance(cls, n: int) -> "StackPorts":
-        """PX4 SITL's ports plus the bridge's, each offset by the instance number."""
-        return cls(SIM_PORT + n, GCS_BIND + n, GCS_REMOTE + n, API_BIND + n, API_REMOTE + n,
+        """PX4 SITL's ports plus the bridge's, each offset by the instance number but the ground
+        stations' 14550, which every instance sends to (as PX4's do)."""
+        return cls(SIM_PORT + n, GCS_BIND + n, GCS_REMOTE, API_BIND + n, API_REMOTE + n,
                    BRIDGE_BIND + n, BRIDGE_REMOTE + n, ZENOH_PORT + n)
 
     @classmethod

@@ -67,7 +67,7 @@ def step(v: InProcessVehicle, link: GcsLink, seconds: float) -> None:
 
 def test_endpoint_strings_and_instances() -> None:
     eps = default_endpoints(2)
-    assert [(e.bind_port, e.remote_port, e.rate_hz) for e in eps] == [(18572, 14552, 10.0), (14582, 14542, 50.0)]
+    assert [(e.bind_port, e.remote_port, e.rate_hz) for e in eps] == [(18572, 14550, 10.0), (14582, 14542, 50.0)]
     e = parse_endpoint("udp:0.0.0.0:15000:10.0.0.2:15001:25")
     assert (e.bind_host, e.bind_port, e.remote_host, e.remote_port, e.rate_hz) == ("0.0.0.0", 15000, "10.0.0.2",
                                                                                   15001, 25.0)

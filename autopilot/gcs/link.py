@@ -2,7 +2,9 @@
 
 Endpoints as PX4 SITL has them: the autopilot binds 127.0.0.1:18570 and sends to :14550
 (ground stations, control streams at 10 Hz), binds :14580 and sends to :14540 (APIs such as
-MAVSDK, control streams at 50 Hz); `--instance N` adds N to all four ports. Each endpoint
+MAVSDK, control streams at 50 Hz); `--instance N` adds N to three of them: every instance
+sends to the ground stations' 14550, so one QGroundControl sees every vehicle (PX4 does the
+same; the system ids tell them apart). Each endpoint
 sends to the default remote until someone talks to it, then to the source address of the
 last packet received (so a client on any port is answered).
 
@@ -63,9 +65,9 @@ class EndpointConfig:
 
 
 def default_endpoints(instance: int = 0, host: str = "127.0.0.1") -> list[EndpointConfig]:
-    """PX4 SITL's pair, every port offset by the instance number."""
+    """PX4 SITL's pair, offset by the instance number but for the ground stations' 14550."""
     n = instance
-    return [EndpointConfig(host, GCS_BIND_PORT + n, host, GCS_REMOTE_PORT + n, GCS_RATE_HZ),
+    return [EndpointConfig(host, GCS_BIND_PORT + n, host, GCS_REMOTE_PORT, GCS_RATE_HZ),
             EndpointConfig(host, API_BIND_PORT + n, host, API_REMOTE_PORT + n, API_RATE_HZ)]
 
 

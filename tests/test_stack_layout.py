@@ -1,5 +1,6 @@
-"""Where the lockstep processes run: a core each (polling) for the link demo and benchmark,
-one shared core per vehicle for the whole stack, nothing pinned in real time."""
+"""How a stack is laid out: its ports per instance, and where the lockstep processes run (a
+core each, polling, for the link demo and benchmark; one shared core per vehicle for the whole
+stack; nothing pinned in real time)."""
 from __future__ import annotations
 
 from gcs_tools.stack import StackConfig, StackPorts, lockstep_placement, shared_lockstep_core, specs
@@ -29,3 +30,12 @@ def test_the_stack_pins_plant_and_autopilot_in_lockstep_only() -> None:
     assert (cpu_of(sitl.argv), cpu_of(autopilot.argv), cpu_of(bridge.argv)) == ("1", "1", None)
     realtime = StackConfig(ports=StackPorts.for_instance(1), instance=1, cpu=1, realtime=True)
     assert all(cpu_of(s.argv) is None for s in specs(realtime))
+
+
+def test_every_instance_sends_to_the_ground_stations_14550_and_offsets_the_rest() -> None:
+    """As PX4 SITL: one QGroundControl on 14550 sees every vehicle; the API ports are per instance."""
+    p0, p3 = StackPorts.for_instance(0), StackPorts.for_instance(3)
+    assert p0.gcs_remote == p3.gcs_remote == 14550
+    assert (p3.sim, p3.gcs_bind, p3.api_bind, p3.api_remote) == (4563, 18573, 14583, 14543)
+    autopilot = specs(StackConfig(ports=p3, instance=3))[1].argv
+    assert "udp:127.0.0.1:18573:127.0.0.1:14550:10" in autopilot
