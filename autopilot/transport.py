@@ -24,6 +24,7 @@ import termios
 import time
 import tty
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -403,6 +404,18 @@ def open_link(endpoint: Endpoint) -> ByteLink:
     if endpoint.scheme == "serial":
         return SerialLink(endpoint.device, endpoint.baud)
     raise ValueError(f"unknown connection scheme {endpoint.scheme!r}")
+
+
+MAX_DROP_REPORTS = 10  # messages dropped by a handler error, reported one by one; later ones only counted
+
+
+def report_dropped(report: Callable[[str], None] | None, count: int, msg: mavlink.MAVLink_message,
+                   exc: Exception, sender: str = "") -> None:
+    """Say that the `count`-th message whose handling raised was dropped (the first
+    MAX_DROP_REPORTS of them). The processes validate what peers send (tests/test_fuzz.py), so
+    a count above zero is a bug: the line asks for a report."""
+    if report is not None and count <= MAX_DROP_REPORTS:
+        report(f"dropped a {msg.get_type()}{sender} that raised {exc!r} (report this)")
 
 
 @dataclass

@@ -219,8 +219,9 @@ def _add_up_parser(sub: Any) -> None:
     up.add_argument("--speed", metavar="F", type=_positive_float, default=1.0,
                     help="with --realtime: run F times faster than real time (default: %(default)s)")
     up.add_argument("--instance", metavar="N", type=_instance, default=0,
-                    help="offset every port by N and use system id 1 + N, for several vehicles; in "
-                         "lockstep its plant and autopilot share the N-th allowed CPU (default: %(default)s)")
+                    help="offset every port by N but the ground stations' 14550 (every instance sends there, as "
+                         "PX4's do) and use system id 1 + N, for several vehicles; in lockstep its plant and "
+                         "autopilot share the N-th allowed CPU (default: %(default)s)")
     up.add_argument("--no-bridge", dest="bridge", action="store_false",
                     help="no zenoh telemetry bridge (default: start it)")
     up.add_argument("--zenoh-connect", metavar="ENDPOINT", action="append", default=[],
@@ -232,7 +233,6 @@ def up(args: argparse.Namespace) -> int:
     """`octo-sim up`."""
     from gcs_tools.sim_up import PortsBusy, run_up
     from gcs_tools.stack import StackConfig, StackPorts, shared_lockstep_core
-
     from gcs_tools.zenoh_bridge import zenoh_config
 
     try:

@@ -109,7 +109,7 @@ def lockstep_placement(cpus: set[int] | None = None) -> LockstepPlacement:
 def shared_lockstep_core(instance: int = 0, cpus: set[int] | None = None) -> int | None:
     """The core a whole stack's octo-sitl and octo-autopilot share in lockstep: instance N on
     the N-th allowed core (wrapping), so several vehicles spread over the machine. Sharing a
-    core makes their exchange cheap (measured: the demo at 3.0-3.6x real time against 2.6x
+    core makes their exchange cheap (measured: the demo at 3.0-3.9x real time against 2.6x
     unpinned) and leaves the other cores to the bridge and the ground station."""
     cpus = sorted(os.sched_getaffinity(0) if cpus is None else cpus)
     return cpus[instance % len(cpus)] if cpus else None

@@ -348,16 +348,22 @@ class CommandTransfer(Transfer):
 NETWORK_SCHEMES = ("udpin", "udpout", "udp", "tcp", "tcpin")
 
 
-def with_instance(connect: str, instance: int) -> str:
-    """The connection string with `instance` added to its port (PX4 SITL instance N: port + N);
-    ValueError when a network port ends up outside 0-65535."""
-    head, sep, port = connect.rpartition(":")
-    network = connect.partition(":")[0] in NETWORK_SCHEMES
-    if instance != 0 and (not sep or not port.isdigit()):
-        raise ValueError(f"--instance needs a connection with a port, got {connect!r}")
-    if network and port.isdigit() and not 0 <= int(port) + instance <= 65535:
+def check_port(connect: str, instance: int = 0) -> None:
+    """ValueError when the port of a network connection string (plus `instance`) is outside
+    0-65535 (a serial string's number is its baud rate: not checked)."""
+    port = connect.rpartition(":")[2]
+    if connect.partition(":")[0] in NETWORK_SCHEMES and port.isdigit() and not 0 <= int(port) + instance <= 65535:
         raise ValueError(f"port {int(port) + instance} of {connect!r}"
                          f"{f' + instance {instance}' if instance else ''} is outside 0-65535")
+
+
+def with_instance(connect: str, instance: int) -> str:
+    """The connection string with `instance` added to its port (PX4 SITL instance N: port + N);
+    ValueError when there is no port, or it ends up outside 0-65535."""
+    head, sep, port = connect.rpartition(":")
+    if instance != 0 and (not sep or not port.isdigit()):
+        raise ValueError(f"--instance needs a connection with a port, got {connect!r}")
+    check_port(connect, instance)
     return connect if instance == 0 else f"{head}:{int(port) + instance}"
 
 
@@ -391,7 +397,7 @@ def open_mavlink(connect: str, source_system: int = SCRIPT_SYSTEM_ID,
     tcp:HOST:PORT connects (and reconnects); serial: /dev/ttyX[,BAUD] or DEVICE:BAUD as mavutil reads it.
     """
     try:
-        with_instance(connect, 0)  # a network port outside 0-65535
+        check_port(connect)
     except ValueError as exc:
         raise LinkError(str(exc)) from None
     _check_udp_port(connect)

@@ -26,12 +26,12 @@ from typing import Any
 
 import zenoh
 
+from autopilot.transport import report_dropped
 from gcs_tools import telemetry_schema as schema
 
 DEFAULT_LINK_TIMEOUT_S = 3.0
 RESTART_BACKSTEP_S = 1.0  # time stamps going back by more than this mean the autopilot restarted
 TICK_PERIOD_S = 0.1
-MAX_ERROR_REPORTS = 10  # handler errors printed one by one; later ones are only counted
 ZENOH_MODES = ("peer", "client")
 # Streams the recorder needs, for --stream-rate (SET_MESSAGE_INTERVAL on (re)connection).
 RECORDED_MESSAGES = (32, 30, 85, 375, 350)  # LOCAL_POSITION_NED, ATTITUDE, POSITION_TARGET_LOCAL_NED,
@@ -92,6 +92,10 @@ def open_session(cfg: zenoh.Config) -> zenoh.Session:
         return zenoh.open(cfg)
     except zenoh.ZError as exc:
         raise ValueError(f"cannot open a zenoh session: {exc}") from None
+
+
+def _report(text: str) -> None:
+    print(f"octo-gcs bridge: {text}", file=sys.stderr, flush=True)
 
 
 def _now() -> float:
@@ -324,6 +328,4 @@ def run_bridge(conn: Any, bridge: TelemetryBridge, stop: threading.Event, durati
             bridge.handle(msg)
         except Exception as exc:  # one message the bridge cannot publish must not end the telemetry
             bridge.handler_errors += 1
-            if bridge.handler_errors <= MAX_ERROR_REPORTS:
-                print(f"octo-gcs bridge: dropped a {msg.get_type()} that raised {exc!r} (report this)",
-                      file=sys.stderr, flush=True)
+            report_dropped(_report, bridge.handler_errors, msg, exc)

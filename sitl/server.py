@@ -91,7 +91,7 @@ from autopilot.sim_link_messages import (
     seconds_from_time_usec,
 )
 from autopilot.state import VehicleState, euler_from_quaternions
-from autopilot.transport import Endpoint, MavlinkPort, open_link, parse_endpoint, pin_to_cpu
+from autopilot.transport import Endpoint, MavlinkPort, open_link, parse_endpoint, pin_to_cpu, report_dropped
 from sitl import hil_messages as hil
 from sitl.hil_messages import ActuatorDecoder
 from sitl.sensors import BARO_RATE_HZ, GPS_RATE_HZ, MAG_RATE_HZ, SensorModel
@@ -175,7 +175,6 @@ class SessionCounters:
 
 # Real time, catching up: state snapshots a newer step replaces before they could be used.
 SUPERSEDED_WHEN_LATE = frozenset({MSG_ID_ODOMETRY, MSG_ID_HIL_STATE_QUATERNION, MSG_ID_ESC_STATUS})
-MAX_ERROR_REPORTS = 10  # handler errors printed one by one; later ones are only counted
 
 
 @dataclass(frozen=True)
@@ -497,8 +496,7 @@ class SimulatorServer:
             except Exception as exc:  # whatever the autopilot sends, the plant keeps running
                 c = self.session.counters
                 c.handler_errors += 1
-                if c.handler_errors <= MAX_ERROR_REPORTS:
-                    self.print(f"dropped a {msg.get_type()} that raised {exc!r} (report this)")
+                report_dropped(self.print, c.handler_errors, msg, exc)
                 continue
             if replies:
                 self.port.send(*replies)

@@ -35,15 +35,15 @@ from autopilot.gcs.modes import base_mode
 from autopilot.gcs.params import ParamProtocol, build_table
 from autopilot.gcs.telemetry import CONTROL_STREAMS, StreamScheduler, Telemetry, control_intervals
 from autopilot.sim_link_messages import encode, new_codec
+from autopilot.transport import report_dropped
 
 GCS_BIND_PORT, GCS_REMOTE_PORT, GCS_RATE_HZ = 18570, 14550, 10.0
 API_BIND_PORT, API_REMOTE_PORT, API_RATE_HZ = 14580, 14540, 50.0
 HEARTBEAT_PERIOD_S = 1.0
-MAX_INSTANCE = 200  # --instance N: system id 1 + N, every port + N
+MAX_INSTANCE = 200  # --instance N: system id 1 + N, every port + N but the ground stations' 14550
 MAX_DATAGRAMS_PER_POLL = 64
 MAX_DATAGRAM = 1472  # bytes: one Ethernet MTU of UDP payload
 BURST = 20
-MAX_ERROR_REPORTS = 10  # handler errors logged one by one; later ones are only counted
 _TARGETED = frozenset((  # messages with target_system and target_component, not commands
     "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST", "MISSION_REQUEST_INT",
     "MISSION_REQUEST", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT", "MISSION_ACK", "PARAM_REQUEST_LIST",
@@ -158,8 +158,8 @@ class GcsLink:
                  loop_stats: Callable[[], dict[str, float]] | None = None,
                  log: Callable[[str], None] | None = None) -> None:
         self.commander = commander
-        self.log = log
         self.handler_errors = 0  # messages dropped because handling them raised (a bug: reported)
+        self._report = None if log is None else (lambda text: log(f"GCS link: {text}"))
         self.sysid = sysid
         self.compid = compid
         self.clock = clock
@@ -246,9 +246,7 @@ class GcsLink:
             self.dispatch(msg, peer, now)
         except Exception as exc:  # the isolation boundary between the GCS link and the flight loop
             self.handler_errors += 1
-            if self.log is not None and self.handler_errors <= MAX_ERROR_REPORTS:
-                self.log(f"GCS link: dropped a {msg.get_type()} from {peer.sysid}/{peer.compid} "
-                         f"that raised {exc!r} (report this)")
+            report_dropped(self._report, self.handler_errors, msg, exc, f" from {peer.sysid}/{peer.compid}")
 
     def dispatch(self, msg: mavlink.MAVLink_message, peer: Peer, now: float) -> None:
         """Route one message to its protocol (messages for other systems or components are ignored)."""

@@ -83,8 +83,10 @@ class SpeedOverrides:
 
     def applied_to(self, settings: FlightSettings) -> FlightSettings:
         """The settings as flown: `settings` itself, or a copy with the overridden speeds."""
+        if self.cruise_speed is None and self.climb_speed is None and self.descent_speed is None:
+            return settings  # the usual case, read every tick: no copy
         changed = {k: v for k, v in vars(self).items() if v is not None}
-        return dataclasses.replace(settings, **changed) if changed else settings
+        return dataclasses.replace(settings, **changed)
 
 
 @dataclass
