@@ -53,6 +53,14 @@ def _parse_number(text: str, kind: type, ok: Callable[[Any], bool], want: str) -
     return value
 
 
+def _speed(text: str) -> float:
+    from sitl.pacing import parse_speed
+    try:
+        return parse_speed(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def _positive_float(text: str) -> float:
     return _parse_number(text, float, lambda v: v > 0, "a positive number")
 
@@ -214,10 +222,12 @@ def _add_up_parser(sub: Any) -> None:
                     "processes, print where to connect, and stay up until Ctrl-C, which stops them all.")
     _add_plant_and_controller_options(up)
     up.add_argument("--realtime", action="store_true",
-                    help="pace the simulation by the wall clock (default: lockstep, as fast as the "
-                         "two processes go; timeouts towards ground stations count wall time either way)")
-    up.add_argument("--speed", metavar="F", type=_positive_float, default=1.0,
-                    help="with --realtime: run F times faster than real time (default: %(default)s)")
+                    help="pace the plant by the wall clock and the autopilot by its own clock instead of "
+                         "lockstep, where the autopilot answers every state (default: lockstep)")
+    up.add_argument("--speed", metavar="F|max", type=_speed, default=1.0,
+                    help="simulated seconds per wall second, as PX4_SIM_SPEED_FACTOR: a number > 0, or max "
+                         "(lockstep only: as fast as the two processes go); ground-station timeouts count "
+                         "wall time either way (default: 1, real time)")
     up.add_argument("--instance", metavar="N", type=_instance, default=0,
                     help="offset every port by N but the ground stations' 14550 (every instance sends there, as "
                          "PX4's do) and use system id 1 + N, for several vehicles; in lockstep its plant and "
@@ -235,6 +245,8 @@ def up(args: argparse.Namespace) -> int:
     from gcs_tools.stack import StackConfig, StackPorts, shared_lockstep_core
     from gcs_tools.zenoh_bridge import zenoh_config
 
+    if args.realtime and math.isinf(args.speed):
+        raise CliError("--speed max needs lockstep: drop --realtime, or give a number")
     try:
         load_airframe(args.airframe)
     except AirframeError as exc:

@@ -19,10 +19,12 @@ import sys
 from dataclasses import dataclass, field
 
 from gcs_tools.launcher import ChildSpec
+from sitl.pacing import format_speed
 
 SIM_PORT, GCS_BIND, GCS_REMOTE, API_BIND, API_REMOTE = 4560, 18570, 14550, 14580, 14540
 BRIDGE_BIND, BRIDGE_REMOTE, ZENOH_PORT = 14590, 14560, 7447
 GCS_RATE_HZ, API_RATE_HZ, BRIDGE_RATE_HZ = 10, 50, 50
+STATUS_INTERVAL_S = 30.0  # octo-sitl's short status line (and at once when a problem counter moves)
 
 
 @dataclass(frozen=True)
@@ -129,7 +131,7 @@ class StackConfig:
     adapt: bool = True
     epsilon: float | None = None
     realtime: bool = False
-    speed: float = 1.0
+    speed: float = 1.0  # simulated s per wall s (math.inf: lockstep as fast as it goes)
     bridge: bool = True
     zenoh_connect: list[str] = field(default_factory=list)
     zenoh_multicast: bool = True
@@ -149,9 +151,10 @@ def _module(name: str) -> list[str]:
 
 def sitl_spec(cfg: StackConfig) -> ChildSpec:
     argv = [*_module("sitl.server"), "--listen", f"tcpin:127.0.0.1:{cfg.ports.sim}", "--profile", cfg.profile,
-            "--seed", str(cfg.seed), "--mass-scale", repr(cfg.mass_scale), "--status-interval", "10"]
+            "--seed", str(cfg.seed), "--mass-scale", repr(cfg.mass_scale),
+            "--status-interval", repr(STATUS_INTERVAL_S), "--speed", format_speed(cfg.speed)]
     argv += ["--airframe", cfg.airframe] if cfg.airframe else []
-    argv += ["--realtime", "--speed", repr(cfg.speed)] if cfg.realtime else []
+    argv += ["--realtime"] if cfg.realtime else []
     argv += ["--log", cfg.plant_log] if cfg.plant_log else []
     argv += ["--cpu", str(cfg.cpu)] if cfg.cpu is not None and not cfg.realtime else []
     return ChildSpec("octo-sitl", argv, ready_tcp_port=cfg.ports.sim)

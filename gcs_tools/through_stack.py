@@ -9,10 +9,13 @@ series (`autopilot.csv`) and the plant's truth (`plant.csv`) are kept next to it
 from __future__ import annotations
 
 import math
+import socket
 import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+
+from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.airframe import load_airframe
 from autopilot.timeseries import read_csv
@@ -23,6 +26,36 @@ from gcs_tools.stack import StackConfig, StackPorts, shared_lockstep_core, specs
 
 CIRCLE_PERIOD_S = 10.0
 FLY_BOUND_S = 120.0  # wall seconds beyond the flight's own duration
+READY_BOUND_S = 180.0  # wall seconds for the stack to become armable (cold numba cache, busy machine)
+
+
+def wait_armable(stack: Stack, port: int, bound_s: float = READY_BOUND_S) -> float:
+    """The stack's readiness handshake: block until the autopilot's SYS_STATUS, heard on the
+    ground stations' UDP `port`, says its pre-arm checks pass (health bit
+    MAV_SYS_STATUS_PREARM_CHECK, as MAVSDK's is_armable reads it), so the flight script starts
+    on a vehicle that has compiled its kernels and holds a fresh state. ChildFailed if a child
+    exits first or the bound passes. Returns the wall seconds it took."""
+    start = time.monotonic()
+    parser = mavlink.MAVLink(None)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", port))
+        sock.settimeout(0.2)
+        while True:
+            stack.check()
+            if time.monotonic() - start > bound_s:
+                raise stack.failure(stack.children[1], f"did not pass its pre-arm checks within {bound_s:g} s "
+                                                       "(no SYS_STATUS with the pre-arm bit)")
+            try:
+                data = sock.recv(65535)
+            except (TimeoutError, socket.timeout):
+                continue
+            try:
+                msgs = parser.parse_buffer(data) or []
+            except mavlink.MAVError:
+                continue
+            if any(m.get_type() == "SYS_STATUS"
+                   and m.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK for m in msgs):
+                return time.monotonic() - start
 
 
 def mission_args(cfg: RunConfig) -> list[str]:
@@ -44,6 +77,7 @@ def run_through_stack(cfg: RunConfig, out_dir: Path, progress: Callable[[float, 
     stack_cfg = StackConfig(
         ports=StackPorts.free(), instance=0, airframe=cfg.airframe_path, profile=cfg.profile, seed=cfg.seed,
         mass_scale=cfg.mass_scale, gains=cfg.gains, adapt=cfg.adapt, epsilon=cfg.epsilon, realtime=realtime,
+        speed=1.0 if realtime else math.inf,  # a demo flies as fast as it can
         zenoh_multicast=False, autopilot_log=str(out_dir / "autopilot.csv"), plant_log=str(out_dir / "plant.csv"),
         cpu=None if realtime else shared_lockstep_core())
     gcs = [sys.executable, "-m", "gcs_tools.gcs_cli"]
@@ -78,14 +112,7 @@ def run_through_stack(cfg: RunConfig, out_dir: Path, progress: Callable[[float, 
         children[0].on_line = on_sitl_line
         for spec in children:
             stack.start(spec)
-        # the autopilot flies only once it has state: wait (bounded) until it has a simulator
-        autopilot = stack.children[1]
-        ready_deadline = time.monotonic() + 60.0
-        while not any("connected to" in line for line in autopilot.tail):
-            stack.check()
-            if time.monotonic() > ready_deadline:
-                raise stack.failure(autopilot, "did not connect to octo-sitl within 60 s")
-            time.sleep(0.05)
+        wait_armable(stack, stack_cfg.ports.gcs_remote)  # nobody else listens there in a demo
         rec = stack.start(recorder)
         time.sleep(1.0)  # the recorder's zenoh session meets the bridge
         wall0 = time.perf_counter()

@@ -75,6 +75,14 @@ class Plant:
         self.noise = NOISE_SIGMA if realistic else None
         self.reset()
 
+    def warm_up(self) -> None:
+        """Compile (or load from numba's cache) the physics kernels now, then start over at rest:
+        the first step of a flight must not pause for seconds (10-20 s on a busy machine with a
+        cold cache) while an autopilot waits for its state."""
+        self.step(np.zeros(self.airframe.n_rotors), 1)
+        self.measured_array()
+        self.reset()
+
     def reset(self, position_ned: np.ndarray | None = None) -> None:
         """Back at rest on the ground (or at `position_ned`, hovering, for tests), t = 0."""
         n = self.airframe.n_rotors

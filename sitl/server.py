@@ -51,8 +51,17 @@ SET_MESSAGE_INTERVAL (COMMAND_LONG 511) changes the rate of HIL_SENSOR, HIL_GPS,
 HIL_STATE_QUATERNION, ODOMETRY and ESC_STATUS (PX4 asks for HIL_STATE_QUATERNION this way;
 octo-autopilot turns off the two it does not read).
 
-Both modes: HEARTBEAT at 1 Hz of wall time; a status line on stderr every `--status-interval` s;
-clean exit on SIGINT/SIGTERM. A disconnected autopilot is waited for; `--reset-on-connect`
+Lockstep speed (`--speed F`, as PX4_SIM_SPEED_FACTOR): the next state goes out no earlier
+than F simulated seconds per wall second allow, measured from the first state, so the
+simulation runs at F times real time however fast the autopilot answers (`octo-sim up`
+uses 1); `max` (the default) sends it as soon as the answer is in. A plant that falls
+more than `--max-lag-ms` behind that pace (its machine stalled) slips, as in real time,
+instead of rushing to catch up.
+
+Both modes: HEARTBEAT at 1 Hz of wall time; a short status line on stderr (simulated time,
+real-time factor, and only the problem counters that are not zero) every
+`--status-interval` s and as soon as a problem counter moves; the full counters on exit and
+on SIGUSR1; clean exit on SIGINT/SIGTERM. A disconnected autopilot is waited for; `--reset-on-connect`
 starts every new connection with the vehicle on the ground at t = 0. Bytes that are not
 MAVLink, bad CRCs, unknown messages and bad controls are counted, never fatal.
 
@@ -94,6 +103,7 @@ from autopilot.state import VehicleState, euler_from_quaternions
 from autopilot.transport import Endpoint, MavlinkPort, open_link, parse_endpoint, pin_to_cpu, report_dropped
 from sitl import hil_messages as hil
 from sitl.hil_messages import ActuatorDecoder
+from sitl.pacing import LockstepPacer, format_speed, parse_speed
 from sitl.sensors import BARO_RATE_HZ, GPS_RATE_HZ, MAG_RATE_HZ, SensorModel
 
 PROG = "octo-sitl"
@@ -428,7 +438,7 @@ class ServerOptions:
     sensor_rate_hz: float = 500.0
     home: Home = DEFAULT_HOME
     realtime: bool = False
-    speed: float = 1.0
+    speed: float = math.inf  # simulated seconds per wall second; inf: lockstep as fast as answered
     reset_on_connect: bool = False
     log_path: str | None = None
     status_interval_s: float = 5.0
@@ -457,7 +467,10 @@ class SimulatorServer:
         self._status_wall, self._status_t = time.monotonic(), 0.0
         self._sent_at = 0.0
         self._batch_sent = False
+        self._send_at = 0.0  # lockstep: the pending state goes out at this wall time (pacing)
         self._logged_k = -1
+        self.pacer = LockstepPacer(options.speed, options.max_lag_s)
+        self._problems_shown = self.problem_counts()
 
     def stop(self, *_: object) -> None:
         self.running = False
@@ -478,6 +491,8 @@ class SimulatorServer:
             if self.options.reset_on_connect and self.session.counters.exchanges > 0:
                 self.session.reset()
             self._batch_sent = False
+            self._send_at = 0.0
+            self.pacer.restart()
             self._next_heartbeat = 0.0
             peer = getattr(link, "peer", None)
             self.print(f"autopilot connected{f' from {peer[0]}:{peer[1]}' if peer else ''} on {link.describe()}")
@@ -521,18 +536,37 @@ class SimulatorServer:
     def _log_step(self) -> None:
         self._write_log(self._log_row())
 
-    def status_line(self) -> str:
-        """Simulated time, real-time factor since the last line, traffic, errors, command age."""
-        s, c, lc = self.session, self.session.counters, self.port.counters
-        now, t = time.monotonic(), seconds_from_time_usec(s.time_usec)
+    def _rtf(self, t: float, now: float) -> float:
         rtf = (t - self._status_t) / (now - self._status_wall) if now > self._status_wall else 0.0
         self._status_t, self._status_wall = t, now
+        return rtf
+
+    def problem_counts(self) -> dict[str, int | float]:
+        """The counters that mean something went wrong (zero on a clean run)."""
+        c, lc = self.session.counters, self.port.counters
+        return {"stale": c.stale_answers, "rejected": c.rejected_commands, "resends": c.resends,
+                "caught_up": c.catch_ups, "slipped": c.slips + self.pacer.slips, "dropped": lc.send_dropped,
+                "garbage_bytes": lc.garbage_bytes, "bad_crc": lc.bad_crc, "bad_frames": lc.bad_frames,
+                "unknown": lc.unknown, "handler_errors": c.handler_errors}
+
+    def short_status(self) -> str:
+        """Simulated time, real-time factor since the last line, and the problems that are not zero."""
+        now, t = time.monotonic(), seconds_from_time_usec(self.session.time_usec)
+        problems = " ".join(f"{k}={v}" for k, v in self.problem_counts().items() if v)
+        link = "autopilot connected" if self.port.link.connected else "waiting for an autopilot"
+        return f"t={t:.1f} s rtf={self._rtf(t, now):.2f}x {link}" + (f"; {problems}" if problems else "")
+
+    def status_line(self) -> str:
+        """Every counter: simulated time, real-time factor since the last line, traffic, errors, command age."""
+        s, c, lc = self.session, self.session.counters, self.port.counters
+        now, t = time.monotonic(), seconds_from_time_usec(s.time_usec)
+        rtf = self._rtf(t, now)
         age = s.command_age_s()
         return (f"t={t:.3f} s rtf={rtf:.2f}x in={lc.messages_in} out={lc.messages_out} "
                 f"answers={c.answers} stale={c.stale_answers} rejected={c.rejected_commands} "
                 f"resends={c.resends} caught_up={c.catch_ups}/max {c.max_catch_up_s * 1e3:.0f} ms "
                 f"superseded={c.superseded} "
-                f"slipped={c.slipped_s:.3f}s/{c.slips} "
+                f"slipped={c.slipped_s + self.pacer.slipped_s:.3f}s/{c.slips + self.pacer.slips} "
                 f"dropped={lc.send_dropped} garbage={lc.garbage_bytes}B "
                 f"bad_crc={lc.bad_crc} bad_frames={lc.bad_frames} unknown={lc.unknown} "
                 f"handler_errors={c.handler_errors} "
@@ -542,8 +576,13 @@ class SimulatorServer:
         print(f"{PROG}: {text}", file=self.out, flush=True)
 
     def _status(self, now: float) -> None:
-        if now >= self._next_status:
-            self.print(self.status_line())
+        """The short line every --status-interval, and at once (at most once a second) when a
+        problem counter moves."""
+        problems = self.problem_counts()
+        moved = problems != self._problems_shown and now >= self._next_status - self.options.status_interval_s + 1.0
+        if now >= self._next_status or moved:
+            self._problems_shown = problems
+            self.print(self.short_status())
             self._next_status = now + self.options.status_interval_s
 
     # --- the loops ------------------------------------------------------------------
@@ -565,18 +604,28 @@ class SimulatorServer:
             now = time.monotonic()
             self._heartbeat(now)
             self._status(now)
+            timeout, spin = 0.05, 0.0
             if s.streaming:
                 if not self._batch_sent:
-                    self._send_pending(now)
+                    if now >= self._send_at:
+                        self._send_pending(now)
                 elif now - self._sent_at > self.options.resend_timeout_s:
                     s.counters.resends += 1
                     self._send_pending(now)
-            self._receive(0.05 if not s.streaming else min(0.05, self.options.resend_timeout_s),
-                          self.options.spin_s if s.streaming else 0.0)
+                if self._batch_sent:  # waiting for the answer
+                    timeout, spin = min(0.05, self.options.resend_timeout_s), self.options.spin_s
+                else:  # paced: the next state is due later
+                    timeout = min(0.05, max(0.0, self._send_at - time.monotonic()))
+            self._receive(timeout, spin)
             if s.streaming and s.answered:
                 row = self._log_row()
                 s.advance()
-                self._send_pending(time.monotonic())  # the next state first: the autopilot waits for it
+                now = time.monotonic()
+                self._send_at = self.pacer.due(seconds_from_time_usec(s.time_usec), now)
+                if self._send_at <= now:
+                    self._send_pending(now)  # the next state first: the autopilot waits for it
+                else:
+                    self._batch_sent = False
                 self._write_log(row)
 
     def _run_realtime(self) -> None:
@@ -647,12 +696,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"home position, deg, deg, m AMSL (default: {DEFAULT_HOME.lat_deg},"
                         f"{DEFAULT_HOME.lon_deg},{DEFAULT_HOME.alt_m})")
     p.add_argument("--realtime", action="store_true", help="pace by the wall clock instead of lockstep (default: lockstep)")
-    p.add_argument("--speed", type=float, default=1.0, metavar="F",
-                   help="with --realtime: run F times faster than real time (default: %(default)s)")
+    p.add_argument("--speed", type=_speed, default=None, metavar="F|max",
+                   help="simulated seconds per wall second: a number > 0, or max (lockstep only: as fast "
+                        "as the autopilot answers) (default: max in lockstep, 1 with --realtime)")
     p.add_argument("--max-lag-ms", type=float, default=100.0, metavar="MS",
-                   help="with --realtime: catch up on at most MS of wall time the plant fell behind; "
-                        "a longer gap (the machine stalled) makes simulated time slip by it instead "
-                        "(default: %(default)g)")
+                   help="with --realtime or a lockstep --speed: catch up on at most MS of wall time the "
+                        "plant fell behind; a longer gap (the machine stalled) makes simulated time slip by "
+                        "it instead (default: %(default)g)")
     p.add_argument("--gps-rate", type=float, default=GPS_RATE_HZ, metavar="HZ",
                    help="HIL_GPS messages per simulated second, 0 = off (default: %(default)g)")
     p.add_argument("--esc-rate", type=float, default=ESC_RATE_HZ, metavar="HZ",
@@ -676,9 +726,16 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _speed(text: str) -> float:
+    try:
+        return parse_speed(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def options_from_args(args: argparse.Namespace) -> ServerOptions:
     """Validate parsed arguments into ServerOptions (ValueError names the bad one)."""
-    for name in ("mass_scale", "rate", "sensor_rate", "speed", "status_interval", "resend_timeout"):
+    for name in ("mass_scale", "rate", "sensor_rate", "status_interval", "resend_timeout"):
         value = getattr(args, name)
         if not (math.isfinite(value) and value > 0):
             raise ValueError(f"--{name.replace('_', '-')} must be a positive number, got {value}")
@@ -692,12 +749,15 @@ def options_from_args(args: argparse.Namespace) -> ServerOptions:
             raise ValueError(f"--{name.replace('_', '-')} {value:g} exceeds --sensor-rate {args.sensor_rate:g}")
     if args.seed < 0:  # numpy's generators take seeds >= 0
         raise ValueError(f"--seed must be an integer >= 0, got {args.seed}")
+    speed = args.speed if args.speed is not None else (1.0 if args.realtime else math.inf)
+    if args.realtime and math.isinf(speed):
+        raise ValueError("--speed max needs lockstep: drop --realtime, or give a number")
     return ServerOptions(
         listen=parse_endpoint(args.listen, default_scheme="tcpin"),
         airframe_path=args.airframe, profile=args.profile, seed=args.seed,
         mass_scale=args.mass_scale, rate_hz=args.rate, sensor_rate_hz=args.sensor_rate,
         home=parse_home(args.home) if args.home else DEFAULT_HOME,
-        realtime=args.realtime, speed=args.speed, reset_on_connect=args.reset_on_connect,
+        realtime=args.realtime, speed=speed, reset_on_connect=args.reset_on_connect,
         log_path=args.log, status_interval_s=args.status_interval, resend_timeout_s=args.resend_timeout,
         spin_s=args.spin_us * 1e-6, max_lag_s=args.max_lag_ms * 1e-3,
         gps_rate_hz=args.gps_rate, esc_rate_hz=args.esc_rate)
@@ -723,6 +783,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     plant = Plant(airframe, profile=opts.profile, seed=opts.seed, mass_scale=opts.mass_scale,
                   rate_hz=opts.rate_hz)
+    plant.warm_up()  # compiled before it listens: "listening" means ready to step at once
     session = SimulatorSession(plant, airframe, LocalTangentPlane(opts.home), opts.profile, opts.seed, config)
     try:
         link = open_link(opts.listen)
@@ -735,7 +796,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     server = SimulatorServer(session, port, opts, log)
     signal.signal(signal.SIGINT, server.stop)
     signal.signal(signal.SIGTERM, server.stop)
-    mode = f"real time x{opts.speed:g}" if opts.realtime else "lockstep"
+    signal.signal(signal.SIGUSR1, lambda *_: server.print(server.status_line()))
+    mode = f"real time x{opts.speed:g}" if opts.realtime else f"lockstep, speed {format_speed(opts.speed)}"
     # The first stdout line names the address actually bound (useful with port 0).
     print(f"{PROG}: listening on {link.describe()} ({mode}, physics {opts.rate_hz:g} Hz, "
           f"sensors {opts.sensor_rate_hz:g} Hz, profile {opts.profile}, airframe {airframe.name})", flush=True)

@@ -109,13 +109,13 @@ def test_prearm_checks_and_force() -> None:
     b = Bench()
     b.c.set_mode(FlightMode.AUTO_LOITER)
     b.v.clock.advance(1.0)  # the state is no longer fresh (no tick for 1 s of wall time)
-    assert b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_DENIED
+    assert b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_TEMPORARILY_REJECTED
     assert any("no fresh state" in m.text for m in b.c.outbox if m.get_type() == "STATUSTEXT")
     b.v.run(0.1)
     assert b.c.prearm_failures() == []
     b.c.mode = FlightMode.AUTO_MISSION  # mission mode with no mission
     b.later()
-    assert b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_DENIED
+    assert b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_TEMPORARILY_REJECTED
     b.later()
     assert b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196) == M.MAV_RESULT_ACCEPTED  # forced
     assert b.c.armed

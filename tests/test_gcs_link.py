@@ -11,6 +11,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.gcs.link import EndpointConfig, GcsLink, default_endpoints, parse_endpoint
 from autopilot.gcs.mission import MAV_CMD_OCTO_CIRCLE
+from autopilot.gcs.modes import FlightMode
 from autopilot.gcs.telemetry import loop_timing
 from autopilot.loop_stats import LoopStats
 from gcs_inprocess import InProcessVehicle
@@ -199,3 +200,20 @@ def test_param_set_is_echoed_to_every_ground_station() -> None:
         link.close()
         qgc.close()
         script.close()
+
+
+def test_a_refused_arm_explains_itself_before_its_ack(rig) -> None:
+    """The STATUSTEXT "Arming denied: ..." reaches the client before the COMMAND_ACK it explains,
+    and the answer is TEMPORARILY_REJECTED (PX4's and the spec's "retry later")."""
+    v, link, client, port = rig
+    step(v, link, 0.2)
+    client.drain()
+    v.commander.mode = FlightMode.AUTO_MISSION  # with no mission: a pre-arm check fails
+    client.send(M.MAVLink_command_long_message(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0), port)
+    time.sleep(0.01)
+    step(v, link, 0.02)
+    got = [m for m in client.drain() if m.get_type() in ("STATUSTEXT", "COMMAND_ACK")]
+    kinds = [m.get_type() for m in got]
+    ack_at = kinds.index("COMMAND_ACK")
+    assert got[ack_at].result == M.MAV_RESULT_TEMPORARILY_REJECTED
+    assert any(m.get_type() == "STATUSTEXT" and m.text.startswith("Arming denied: no mission") for m in got[:ack_at])

@@ -3,6 +3,8 @@ core each, polling, for the link demo and benchmark; one shared core per vehicle
 stack; nothing pinned in real time)."""
 from __future__ import annotations
 
+import math
+
 from gcs_tools.stack import StackConfig, StackPorts, lockstep_placement, shared_lockstep_core, specs
 
 
@@ -39,3 +41,18 @@ def test_every_instance_sends_to_the_ground_stations_14550_and_offsets_the_rest(
     assert (p3.sim, p3.gcs_bind, p3.api_bind, p3.api_remote) == (4563, 18573, 14583, 14543)
     autopilot = specs(StackConfig(ports=p3, instance=3))[1].argv
     assert "udp:127.0.0.1:18573:127.0.0.1:14550:10" in autopilot
+
+
+def speed_of(argv: list[str]) -> str:
+    return argv[argv.index("--speed") + 1]
+
+
+def test_up_runs_lockstep_at_real_time_unless_told_and_the_demo_as_fast_as_it_can() -> None:
+    """As PX4_SIM_SPEED_FACTOR: `octo-sim up` paces lockstep at 1x by default; `--speed max` and the
+    demo (StackConfig speed inf) leave it unpaced; the plant alone gets the speed in lockstep."""
+    ports = StackPorts.for_instance(0)
+    assert speed_of(specs(StackConfig(ports=ports))[0].argv) == "1.0"
+    assert speed_of(specs(StackConfig(ports=ports, speed=math.inf))[0].argv) == "max"
+    assert "--speed" not in specs(StackConfig(ports=ports))[1].argv
+    realtime = specs(StackConfig(ports=ports, realtime=True, speed=2.0))
+    assert speed_of(realtime[0].argv) == speed_of(realtime[1].argv) == "2.0"

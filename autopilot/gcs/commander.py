@@ -262,9 +262,9 @@ class Commander:
         fails = self.prearm_failures()
         if force:
             fails = [f for f in fails if f in ("no fresh state", "state invalid")]
-        if fails:
+        if fails:  # the spec's and PX4's answer: valid, but not now (a state may yet come, a mode change)
             self.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Arming denied: {', '.join(fails)}")
-            return R_DENIED
+            return R_TEMP
         self.armed = True
         self.controller.reset()
         self._on_ground_idle = True

@@ -178,7 +178,7 @@ class GcsLink:
                                         check_mission=lambda items: check_reachable(items, commander.ltp),
                                         set_current=commander.set_current_item, statustext=commander.statustext,
                                         clock=clock)
-        self.commands = CommandHandler(commander, self.telemetry, self.schedulers, self.send, sysid, compid, clock)
+        self.commands = CommandHandler(commander, self.telemetry, self.schedulers, self.answer, sysid, compid, clock)
         self._next_heartbeat = 0.0
         self._last_snapshot: object | None = None
 
@@ -202,6 +202,20 @@ class GcsLink:
     def broadcast(self, msg: mavlink.MAVLink_message) -> None:
         for ep in self.endpoints.values():
             ep.send(msg)
+
+    def answer(self, peer: Peer, msg: mavlink.MAVLink_message) -> None:
+        """A command's answer. The events its handling raised go out first, so that a ground
+        station holding the COMMAND_ACK has already received the STATUSTEXT that explains it
+        ("Arming denied: ..."), not only the texts of earlier events."""
+        self._flush_events()
+        self.send(peer, msg)
+
+    def _flush_events(self) -> None:
+        c = self.commander
+        if c.outbox:
+            events, c.outbox = c.outbox, []
+            for msg in events:
+                self.broadcast(msg)
 
     def heartbeat(self) -> mavlink.MAVLink_heartbeat_message:
         c = self.commander
@@ -229,10 +243,7 @@ class GcsLink:
                 for mid in self.schedulers[name].due(snap.t):
                     for msg in self.telemetry.build(mid, snap) or ():
                         ep.send(msg)
-        if c.outbox:
-            events, c.outbox = c.outbox, []
-            for msg in events:
-                self.broadcast(msg)
+        self._flush_events()
         for ep in self.endpoints.values():
             for _ in range(min(BURST, len(ep.queue))):
                 ep.send(ep.queue.popleft())
