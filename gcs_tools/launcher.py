@@ -1,13 +1,18 @@
-"""Start, watch and stop the processes of a stack (octo-sitl, octo-autopilot, the bridge).
+"""Start, watch and stop the processes of a stack (octo-sitl, octo-autopilot, the bridge, scripts).
 
-Each child runs in a session of its own (its own process group), so stopping it stops
-everything it started. Their output is read by a thread per child: echoed with the
-child's name as prefix when asked, and the last lines kept, so that a child that dies is
-reported by name with what it said last. Stopping is SIGTERM to the group, a bounded
-wait, then SIGKILL: no orphans, whatever state a child is in.
+Every child of a `Stack` runs in one process group that the stack owns (the first child
+leads it; not the terminal's, so Ctrl-C reaches the launcher alone, which then stops the
+children in order). Stopping is SIGTERM to the group, a bounded wait, then SIGKILL to the
+group: everything a child started goes with it, whatever state it is in. SIGINT and SIGTERM
+are held while a child is being started and recorded, so an interrupt cannot fall between
+the fork and the bookkeeping and leave an unrecorded child behind; a second interrupt while
+stopping skips the rest of the grace period. Their output is read by a thread per child:
+echoed with the child's name as prefix when asked, and the last lines kept, so that a child
+that dies is reported by name with what it said last.
 """
 from __future__ import annotations
 
+import functools
 import os
 import signal
 import socket
@@ -16,12 +21,47 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import TextIO
 
 TAIL_LINES = 20
 STOP_GRACE_S = 5.0
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextmanager
+def signals_held(on_signal: Callable[[int], None] | None = None) -> Iterator[list[int]]:
+    """Hold SIGINT/SIGTERM for the block (main thread only; elsewhere a no-op): each one that
+    arrives is recorded (and `on_signal` called); after the block the first is delivered again
+    to the handlers that were in place, unless the block cleared the list."""
+    held: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield held
+        return
+
+    def hold(signum: int, _frame: object) -> None:
+        held.append(signum)
+        if on_signal is not None:
+            on_signal(signum)
+
+    previous = {sig: signal.signal(sig, hold) for sig in STOP_SIGNALS}
+    try:
+        yield held
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        if held:
+            signal.raise_signal(held[0])
+
+
+def interrupt_on_sigterm() -> None:
+    """Make SIGTERM end this process as Ctrl-C does (KeyboardInterrupt: cleanup runs)."""
+    def interrupt(_signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, interrupt)
 
 
 @dataclass
@@ -86,12 +126,14 @@ def port_free(port: int, host: str = "127.0.0.1", kind: int = socket.SOCK_STREAM
 
 
 class Stack:
-    """A set of children started in order and stopped together."""
+    """A set of children started in order, in one process group, and stopped together."""
 
     def __init__(self, echo: TextIO | None = sys.stderr) -> None:
         self.children: list[Child] = []
         self.echo = echo
         self._lock = threading.Lock()
+        self.pgid: int | None = None  # the group the children join (its leader: the first child)
+        self._groups: list[int] = []  # every group used (a new one only if the first emptied)
 
     def _read(self, child: Child) -> None:
         assert child.proc.stdout is not None
@@ -107,14 +149,12 @@ class Stack:
 
     def start(self, spec: ChildSpec, ready_timeout_s: float = 30.0) -> Child:
         """Start a child; with `ready_tcp_port`, wait (bounded) until it accepts connections."""
-        env = dict(os.environ, PYTHONUNBUFFERED="1", **(spec.env or {}))
-        proc = subprocess.Popen(list(spec.argv), stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                stderr=subprocess.STDOUT, start_new_session=True, env=env)
-        child = Child(spec, proc)
-        child.reader = threading.Thread(target=self._read, args=(child,), daemon=True,
-                                        name=f"read-{spec.name}")
-        child.reader.start()
-        self.children.append(child)
+        with signals_held():  # an interrupt waits until the child is recorded (and so will be stopped)
+            child = Child(spec, self._spawn(spec))
+            child.reader = threading.Thread(target=self._read, args=(child,), daemon=True,
+                                            name=f"read-{spec.name}")
+            child.reader.start()
+            self.children.append(child)
         if spec.ready_tcp_port is not None:
             deadline = time.monotonic() + ready_timeout_s
             while not port_open(spec.ready_tcp_port):
@@ -125,6 +165,26 @@ class Stack:
                                                f"after {ready_timeout_s:g} s")
                 time.sleep(0.05)
         return child
+
+    def _spawn(self, spec: ChildSpec) -> subprocess.Popen:
+        """Popen the child into the stack's process group (a new group for the first child, or
+        when every member of the old one has gone: a group cannot be joined once empty)."""
+        env = dict(os.environ, PYTHONUNBUFFERED="1", **(spec.env or {}))
+
+        def popen(pgid: int) -> subprocess.Popen:
+            group: dict = ({"process_group": pgid} if sys.version_info >= (3, 11)
+                           else {"preexec_fn": functools.partial(os.setpgid, 0, pgid)})
+            return subprocess.Popen(list(spec.argv), stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                    stderr=subprocess.STDOUT, env=env, **group)
+        if self.pgid is not None:
+            try:
+                return popen(self.pgid)
+            except (PermissionError, ProcessLookupError, subprocess.SubprocessError):
+                pass  # the group emptied (EPERM from setpgid): lead a new one
+        proc = popen(0)
+        self.pgid = proc.pid
+        self._groups.append(proc.pid)
+        return proc
 
     def failure(self, child: Child, what: str) -> ChildFailed:
         if child.reader is not None:
@@ -165,27 +225,27 @@ class Stack:
                                   "its last lines:\n" + "\n".join(f"    {line}" for line in child.tail))
 
     def stop(self, grace_s: float = STOP_GRACE_S) -> None:
-        """SIGTERM every child's process group, wait up to `grace_s`, then SIGKILL what is left."""
-        for child in reversed(self.children):
-            if child.alive():
-                _signal_group(child.proc, signal.SIGTERM)
-        deadline = time.monotonic() + grace_s
-        for child in self.children:
-            remaining = max(0.0, deadline - time.monotonic())
-            try:
-                child.proc.wait(timeout=remaining)
-            except subprocess.TimeoutExpired:
-                pass
-        for child in self.children:
-            _signal_group(child.proc, signal.SIGKILL)  # also reaps grandchildren left in the group
-            try:
-                child.proc.wait(timeout=2.0)
-            except subprocess.TimeoutExpired:
-                pass
-            if child.reader is not None:
-                child.reader.join(timeout=1.0)
-            if child.proc.stdout is not None:
-                child.proc.stdout.close()
+        """SIGTERM the children's group, wait up to `grace_s` (cut short by another SIGINT or
+        SIGTERM), then SIGKILL the group; interrupts meanwhile are absorbed: it is stopping."""
+        hurry = threading.Event()
+        with signals_held(lambda _sig: hurry.set()) as held:
+            for pgid in self._groups:
+                _signal_group(pgid, signal.SIGTERM)
+            deadline = time.monotonic() + grace_s
+            while any(c.alive() for c in self.children) and time.monotonic() < deadline and not hurry.is_set():
+                time.sleep(0.02)
+            for pgid in self._groups:
+                _signal_group(pgid, signal.SIGKILL)  # also reaps grandchildren left in the group
+            for child in self.children:
+                try:
+                    child.proc.wait(timeout=2.0)
+                except subprocess.TimeoutExpired:
+                    pass
+                if child.reader is not None:
+                    child.reader.join(timeout=1.0)
+                if child.proc.stdout is not None:
+                    child.proc.stdout.close()
+            held.clear()
 
     def __enter__(self) -> "Stack":
         return self
@@ -194,8 +254,8 @@ class Stack:
         self.stop()
 
 
-def _signal_group(proc: subprocess.Popen, sig: int) -> None:
+def _signal_group(pgid: int, sig: int) -> None:
     try:
-        os.killpg(proc.pid, sig)
+        os.killpg(pgid, sig)
     except (ProcessLookupError, PermissionError):
         pass

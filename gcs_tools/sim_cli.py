@@ -185,6 +185,9 @@ def hil(args: argparse.Namespace) -> int:
         if args.sitl_serial:
             return run_sitl_on_device(cfg)
         report = run_hil(cfg, out)
+    except KeyboardInterrupt:
+        print(f"\n{PROG}: interrupted; {what_is_in(out)}", file=sys.stderr)
+        return 130
     except BudgetRefused as exc:
         raise CliError(str(exc)) from None
     except (ChildFailed, ValueError) as exc:
@@ -395,6 +398,23 @@ def demo(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise CliError(f"cannot create output directory {out}: {exc.strerror}") from None
+    try:
+        return _fly_and_report(args, cfg, airframe, out)
+    except KeyboardInterrupt:
+        print(f"\n{PROG}: interrupted; {what_is_in(out)}", file=sys.stderr)
+        return 130
+
+
+def what_is_in(out: Path) -> str:
+    """Where the partial results of an interrupted run are (said even when there are none)."""
+    try:
+        files = sorted(p.name for p in out.iterdir() if p.is_file())
+    except OSError:
+        files = []
+    return f"partial results in {out}: {', '.join(files)}" if files else f"nothing was written to {out}"
+
+
+def _fly_and_report(args: argparse.Namespace, cfg: Any, airframe: Any, out: Path) -> int:
     clock = "real time" if args.realtime else "lockstep"
     mode = ("in-process" if args.in_process else
             f"simulator link only, {clock}" if args.sim_link_only else f"whole stack, {clock}")
@@ -433,6 +453,9 @@ def demo(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of octo-sim; returns the process exit code."""
     args = build_parser().parse_args(argv)
+    from gcs_tools.launcher import interrupt_on_sigterm
+
+    interrupt_on_sigterm()  # SIGTERM stops the children and reports, as Ctrl-C does
     try:
         return {"up": up, "hil": hil}.get(args.command, demo)(args)
     except CliError as exc:
