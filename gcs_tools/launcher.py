@@ -28,6 +28,7 @@ from typing import TextIO
 
 TAIL_LINES = 20
 STOP_GRACE_S = 5.0
+READY_TIMEOUT_S = 180.0  # a child compiles its kernels before it listens: a cold cache on a busy machine
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
@@ -147,7 +148,7 @@ class Stack:
                     self.echo.write(f"[{child.name}] {line}\n")
                     self.echo.flush()
 
-    def start(self, spec: ChildSpec, ready_timeout_s: float = 30.0) -> Child:
+    def start(self, spec: ChildSpec, ready_timeout_s: float = READY_TIMEOUT_S) -> Child:
         """Start a child; with `ready_tcp_port`, wait (bounded) until it accepts connections."""
         with signals_held():  # an interrupt waits until the child is recorded (and so will be stopped)
             child = Child(spec, self._spawn(spec))

@@ -24,7 +24,7 @@ from processes import free_port, stop
 absmc = pytest.importorskip("autopilot.absmc")
 
 AIRFRAME = load_airframe()
-WAIT_S = 20.0
+WAIT_S = 90.0  # a bound: the plant compiles (or loads) its kernels before it listens
 REST = np.array([0.0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0])
 BAD = np.r_[np.nan, REST[1:]]
 

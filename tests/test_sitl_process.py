@@ -29,7 +29,7 @@ from autopilot.sim_link_messages import encode, new_codec  # noqa: E402
 from autopilot.transport import ByteLink, MavlinkPort, TcpClientLink, UdpLink  # noqa: E402
 from processes import stop  # noqa: E402
 
-WAIT_S = 20.0
+WAIT_S = 90.0  # a bound: the plant compiles (or loads) its kernels before it listens
 
 
 @contextmanager
