@@ -21,13 +21,14 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.airframe import load_airframe
+from autopilot.gcs.commands import FORCE_MAGIC, RULES
 from autopilot.gcs.link import EndpointConfig, GcsLink
 from autopilot.gcs.mission import SUPPORTED_COMMANDS, Peer
 from autopilot.geodesy import DEFAULT_HOME, LocalTangentPlane
 from autopilot.sim_link import StateDecoder
 from autopilot.sim_link_messages import MAVLink_esc_status_message, register_esc_status
 from autopilot.transport import LinkCounters
-from gcs_inprocess import InProcessVehicle
+from gcs_inprocess import InProcessVehicle, circle_mission
 from sitl.plant import Plant
 from sitl.server import ServerOptions, SessionConfig, SimulatorServer, SimulatorSession
 
@@ -154,6 +155,148 @@ def odd_mission(rng: random.Random) -> list[mavlink.MAVLink_message]:
         items.append(M.MAVLink_mission_item_int_message(1, 1, seq, frame, rng.choice(sorted(SUPPORTED_COMMANDS)),
                                                         0, 1, param(), param(), param(), param(), x, y, z, 0))
     return items
+
+
+# --- garbage in every param changes nothing (issue 8, item 10) --------------------------
+
+GARBAGE = (math.nan, math.inf, -math.inf, 1e30, -1e30, 3.4e38, 0.5)
+HOLD = (1.0, 4.0, 3.0)  # DO_SET_MODE base mode 1, AUTO.LOITER: the mode the vehicle is in
+# Each command with params that change nothing on a disarmed vehicle on the ground in AUTO.LOITER
+# with a mission at item 0 (no-ops, or refused for being disarmed), and, from the MAVLink spec
+# (common.xml), the params where NaN has a meaning (p: "use the default / here / unused";
+# reserved and empty params take it as "unused", as MAVSDK sends them) and those that are a
+# real number (0.5 is a value there, not a fraction of an integer). Those cases are not sent.
+R7 = "1234567"
+SPEC: dict[int, tuple[tuple[float, ...], str, str]] = {  # baseline p1-p7, NaN-ok params, real params
+    M.MAV_CMD_COMPONENT_ARM_DISARM: ((0, 0, 0, 0, 0, 0, 0), "234567", ""),
+    M.MAV_CMD_NAV_TAKEOFF: ((0, 0, 0, math.nan, math.nan, math.nan, 3.0), R7, "14567"),
+    M.MAV_CMD_NAV_LAND: ((0, 0, 0, math.nan, math.nan, math.nan, math.nan), R7, "14567"),
+    M.MAV_CMD_NAV_RETURN_TO_LAUNCH: ((0, 0, 0, 0, 0, 0, 0), R7, ""),
+    M.MAV_CMD_MISSION_START: ((0, 0, 0, 0, 0, 0, 0), R7, ""),
+    M.MAV_CMD_DO_SET_MODE: (HOLD + (0, 0, 0, 0), "4567", ""),
+    M.MAV_CMD_DO_REPOSITION: ((-1, 1, 0, math.nan, 47.3977, 8.5456, 490.0), R7, "134567"),
+    M.MAV_CMD_DO_SET_MISSION_CURRENT: ((0, 0, 0, 0, 0, 0, 0), "234567", ""),
+    M.MAV_CMD_DO_CHANGE_SPEED: ((1, -1, -1, 0, 0, 0, 0), "134567", "23"),
+    M.MAV_CMD_GET_HOME_POSITION: ((0, 0, 0, 0, 0, 0, 0), R7, ""),
+    M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: ((1, 0, 0, 0, 0, 0, 0), R7, ""),
+    M.MAV_CMD_REQUEST_MESSAGE: ((M.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0), "234567", ""),
+    M.MAV_CMD_SET_MESSAGE_INTERVAL: ((M.MAVLINK_MSG_ID_ATTITUDE, 0, 0, 0, 0, 0, 0), "34567", "2"),
+    M.MAV_CMD_GET_MESSAGE_INTERVAL: ((M.MAVLINK_MSG_ID_ATTITUDE, 0, 0, 0, 0, 0, 0), "234567", ""),
+    31000: ((0, 0, 0, 0, 0, 0, 0), "", ""),  # not a command: UNSUPPORTED, and nothing changes either
+}
+
+
+def _snapshot(v: InProcessVehicle, link: GcsLink) -> tuple:
+    """Everything a command could change: arm state, mode, mission, every parameter, overrides, streams."""
+    c = v.commander
+    return (c.armed, c.mode, c.store.items, c.store.current, c.mission_started, list(link.params.table.values),
+            vars(c.speeds).copy(), {k: s.intervals.copy() for k, s in link.schedulers.items()})
+
+
+def _garbage_cases(command: int, long: bool) -> list[tuple[str, tuple[float, ...]]]:
+    """(what, params) for each garbage value in each param (p1-p4 and z for COMMAND_INT) and in all at once."""
+    base, nan_ok, real = SPEC[command]
+    slots = "1234567" if long else "12347"
+    cases = []
+    for g in GARBAGE:
+        def harmless(slot: str) -> bool:
+            return (math.isnan(g) and slot in nan_ok) or (g == 0.5 and slot in real)
+        for slot in slots:
+            if not harmless(slot):
+                cases.append((f"p{slot}={g:g}", tuple(g if str(i + 1) == slot else b for i, b in enumerate(base))))
+        if not all(harmless(slot) for slot in slots):
+            cases.append((f"all={g:g}", tuple(g if str(i + 1) in slots else b for i, b in enumerate(base))))
+    return cases
+
+
+def _command(command: int, params: tuple[float, ...], long: bool) -> mavlink.MAVLink_message:
+    if long:
+        return M.MAVLink_command_long_message(1, 1, command, 0, *params)
+    return M.MAVLink_command_int_message(1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, command, 0, 0, *params[:4], 0, 0,
+                                         params[6])
+
+
+def _acks(link: GcsLink, msg: mavlink.MAVLink_message, now: float) -> list[tuple[int, int]]:
+    before = len(link.commands.acks)
+    link.dispatch(wire(msg), GCS, now)
+    return link.commands.acks[before:]
+
+
+def wire(msg: mavlink.MAVLink_message) -> mavlink.MAVLink_message:
+    """Packed and parsed again: float32 as a peer sends it."""
+    return M.MAVLink(None, 2, 2).parse_buffer(bytes(msg.pack(M.MAVLink(None, 255, 190))))[0]
+
+
+def test_every_command_with_garbage_in_any_param_is_denied_and_changes_nothing() -> None:
+    """The issue's target: NaN (where it means nothing), ±inf, ±1e30, 3.4e38 and fractions
+    (where an integer or an enum is meant) in every param of every command the link handles,
+    one at a time and all at once, over COMMAND_LONG and COMMAND_INT: DENIED (UNSUPPORTED for
+    a command it does not handle), and the arm state, mode, mission and parameters as before."""
+    assert set(RULES) <= set(SPEC)  # a command added to the link must be added here too
+    v, link = vehicle()
+    try:
+        v.upload(circle_mission())
+        before = _snapshot(v, link)
+        sent = 0
+        for k, (command, long) in enumerate((c, lg) for c in SPEC for lg in (True, False)):
+            for what, params in _garbage_cases(command, long):
+                acks = _acks(link, _command(command, params, long), time.monotonic() + 3.0 * sent)
+                expected = M.MAV_RESULT_DENIED if command in RULES else M.MAV_RESULT_UNSUPPORTED
+                assert acks == [(command, expected)], (command, long, what)
+                assert _snapshot(v, link) == before, (command, long, what)
+                sent += 1
+        assert sent > 700
+    finally:
+        link.close()
+
+
+@pytest.mark.parametrize("p1", GARBAGE + (2.0, -1.0, 1.0 + 1e-7))
+def test_garbage_never_disarms_an_armed_vehicle(p1: float) -> None:
+    v, link = vehicle()
+    try:
+        assert v.commander.arm() == M.MAV_RESULT_ACCEPTED
+        before = _snapshot(v, link)
+        cases = [("p1", (p1, 0, 0, 0, 0, 0, 0)), ("p1 forced", (p1, FORCE_MAGIC, 0, 0, 0, 0, 0))]
+        cases += [(f"p{i + 2}", tuple(1.0 if j == 0 else (p1 if j == i + 1 else 0.0) for j in range(7)))
+                  for i in range(6)]  # arm (a no-op) with garbage elsewhere
+        for n, (what, params) in enumerate(cases):
+            acks = _acks(link, _command(M.MAV_CMD_COMPONENT_ARM_DISARM, params, True), time.monotonic() + 3.0 * n)
+            harmless = math.isnan(p1) and not what.startswith("p1")  # NaN in p2-p7: unused, arming again a no-op
+            assert acks == [(M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_RESULT_ACCEPTED if harmless
+                             else M.MAV_RESULT_DENIED)], what
+            assert _snapshot(v, link) == before and v.commander.armed, what
+    finally:
+        link.close()
+
+
+def test_garbage_parameter_values_and_modes_change_nothing() -> None:
+    """PARAM_SET of NaN, ±inf, ±1e30, 3.4e38 to every parameter (and 0.5 to the integer and enum
+    ones), in REAL32 and in another type; SET_MODE and MISSION_SET_CURRENT with odd integers."""
+    v, link = vehicle()
+    try:
+        v.upload(circle_mission())
+        before = _snapshot(v, link)
+        table = link.params.table
+        sent = 0
+        for d in table.defs:
+            for g in GARBAGE:
+                if g == 0.5 and not d.integer:
+                    continue
+                for ptype in (M.MAV_PARAM_TYPE_REAL32, M.MAV_PARAM_TYPE_INT32):
+                    link.dispatch(wire(M.MAVLink_param_set_message(1, 1, d.name.encode(), g, ptype)), GCS,
+                                  time.monotonic())
+                    assert _snapshot(v, link) == before, (d.name, g, ptype)
+                    sent += 1
+        for base, custom in ((0, 4 << 16 | 4 << 24), (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 1 << 16),
+                             (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0xFFFFFFFF), (255, 0x00FF0000)):
+            assert _acks(link, M.MAVLink_set_mode_message(1, base, custom), time.monotonic()) == \
+                [(M.MAV_CMD_DO_SET_MODE, M.MAV_RESULT_DENIED)]
+            assert _snapshot(v, link) == before, (base, custom)
+        link.dispatch(wire(M.MAVLink_mission_set_current_message(1, 1, 0xFFFF)), GCS, time.monotonic())
+        assert _snapshot(v, link) == before
+        assert sent > 400
+    finally:
+        link.close()
 
 
 def test_well_formed_uploads_of_odd_missions_are_flown_or_refused() -> None:

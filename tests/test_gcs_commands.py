@@ -425,3 +425,91 @@ def test_change_speed_lasts_until_the_mode_changes_and_minus_two_restores_the_pa
     b.c.set_mode(FlightMode.POSCTL)
     assert fly().climb_speed == 1.0  # a mode change ends it
     assert b.result(M.MAV_CMD_DO_CHANGE_SPEED, 1, 99.0, -1) == M.MAV_RESULT_DENIED
+
+
+# --- commands take only the values the spec gives them (issue 8, item 10) -------------
+
+GARBAGE_P1 = (NAN, INF, -INF, 1e30, -1e30, 3.4e38, 0.5, 2.0, -1.0, 0.999999, 1.000001)
+
+
+@pytest.mark.parametrize("p1", GARBAGE_P1)
+def test_arm_disarm_arms_only_on_exactly_one_and_disarms_only_on_exactly_zero(p1: float) -> None:
+    """An independent fuzz run left the vehicle armed: `p1 >= 0.5` armed on +inf, 1e30, 3.4e38.
+    ArduPilot compares with 1.0 and 0.0; anything else is DENIED and changes nothing."""
+    b = Bench()
+    assert b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, p1) == M.MAV_RESULT_DENIED
+    assert b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, p1, 21196) == M.MAV_RESULT_DENIED  # forced neither
+    assert not b.c.armed
+    assert any(m.text.startswith("COMPONENT_ARM_DISARM denied: param1") for m in b.c.outbox
+               if m.get_type() == "STATUSTEXT")
+    b.later()
+    assert b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == M.MAV_RESULT_ACCEPTED and b.c.armed
+    b.later()
+    assert b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, p1) == M.MAV_RESULT_DENIED
+    assert b.c.armed  # no disarm by garbage either
+    b.later()
+    assert b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0) == M.MAV_RESULT_ACCEPTED and not b.c.armed
+
+
+def test_force_is_exactly_21196_and_other_param2_values_are_denied() -> None:
+    b = Bench()
+    b.c.mode = FlightMode.AUTO_MISSION  # no mission: only a forced arm passes
+    for p2 in (21196.5, 21195.0, INF, 1e30, 7.0):
+        b.later()
+        assert b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, p2) == M.MAV_RESULT_DENIED
+        assert not b.c.armed
+    b.later()
+    assert b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, NAN) == M.MAV_RESULT_DENIED  # NaN: unused, not forced
+    assert any("no mission" in m.text for m in b.c.outbox if m.get_type() == "STATUSTEXT")
+    b.later()
+    assert b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 21196.0) == M.MAV_RESULT_ACCEPTED and b.c.armed
+
+
+def test_fractions_where_an_integer_or_an_enum_is_meant_are_denied() -> None:
+    """int(p1) used to make 0.5 item 0, message 0 (HEARTBEAT), mode 4/3."""
+    b = Bench()
+    b.v.upload(circle_mission())
+    b.c.set_current_item(1)
+    for command, params in ((M.MAV_CMD_DO_SET_MISSION_CURRENT, (0.5,)), (M.MAV_CMD_DO_SET_MODE, (1, 4.5, 4)),
+                            (M.MAV_CMD_DO_SET_MODE, (1, 4, 3.5)), (M.MAV_CMD_DO_CHANGE_SPEED, (0.5, 3.0)),
+                            (M.MAV_CMD_REQUEST_MESSAGE, (M.MAVLINK_MSG_ID_HOME_POSITION + 0.5,)),
+                            (M.MAV_CMD_SET_MESSAGE_INTERVAL, (M.MAVLINK_MSG_ID_ATTITUDE + 0.5, 20000)),
+                            (M.MAV_CMD_MISSION_START, (0.5,)), (M.MAV_CMD_NAV_RETURN_TO_LAUNCH, (0.5,)),
+                            (M.MAV_CMD_SET_MESSAGE_INTERVAL, (M.MAVLINK_MSG_ID_ATTITUDE, -5.0))):
+        b.later()
+        assert b.result(command, *params) == M.MAV_RESULT_DENIED, (command, params)
+    assert b.c.store.current == 1 and b.c.mode == FlightMode.AUTO_LOITER
+    assert b.c.speeds.cruise_speed is None and b.c.speeds.climb_speed is None
+    assert b.schedulers["ep0"].intervals[M.MAVLINK_MSG_ID_ATTITUDE] == pytest.approx(0.1)
+
+
+def test_nan_keeps_its_meaning_where_the_spec_gives_it_one() -> None:
+    """MAVSDK's NaN for unused params and "keep" still works: land here, takeoff to MIS_TKO_ALT."""
+    b = Bench()
+    assert b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, NAN, NAN, NAN, NAN, NAN, NAN) == M.MAV_RESULT_ACCEPTED
+    b.later()
+    assert b.result(M.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN, NAN) == M.MAV_RESULT_ACCEPTED
+    assert b.c.mode == FlightMode.AUTO_TAKEOFF
+    b.later()
+    assert b.result(M.MAV_CMD_DO_CHANGE_SPEED, NAN, 2.0, NAN) == M.MAV_RESULT_ACCEPTED  # NaN kind: cruise
+    assert b.c.speeds.cruise_speed == 2.0
+    b.later()
+    assert b.result(M.MAV_CMD_NAV_LAND, NAN, NAN, NAN, NAN, NAN, NAN, NAN) == M.MAV_RESULT_ACCEPTED
+    assert b.c.mode == FlightMode.AUTO_LAND
+
+
+def test_positions_beyond_the_globe_or_half_unset_are_denied() -> None:
+    """LAND at (NaN, 8.5) flew a NaN target; latitude 1e30 likewise."""
+    b = Bench()
+    b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    b.later()
+    b.result(M.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN, 2.0)
+    assert b.v.run_until(lambda: b.c.mode == FlightMode.AUTO_LOITER, 20.0)
+    for lat, lon in ((NAN, 8.5), (47.0, NAN), (1e30, 8.5), (91.0, 8.5), (47.0, 181.0)):
+        b.later()
+        assert b.result(M.MAV_CMD_NAV_LAND, NAN, NAN, NAN, NAN, lat, lon, NAN) == M.MAV_RESULT_DENIED, (lat, lon)
+        assert b.result(M.MAV_CMD_DO_REPOSITION, -1, 1, 0, NAN, lat, lon, 490.0) == M.MAV_RESULT_DENIED
+    assert b.result(M.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, 1e30, NAN, NAN, 3.0) == M.MAV_RESULT_DENIED  # yaw
+    assert b.c.mode == FlightMode.AUTO_LOITER
+    b.v.run(0.5)
+    assert np.all(np.isfinite(np.array(b.v.log_ref)))

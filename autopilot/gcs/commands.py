@@ -12,17 +12,24 @@ second hold is flown). Queries (REQUEST_MESSAGE, GET_HOME_POSITION, ...) are sim
 answered again.
 
 Parameters as handled (MAVLink spec, plus the interop facts):
-- ARM_DISARM (400): p1 1 arm / 0 disarm, p2 21196 force (arm past the landed and mission
-  checks; disarm in the air).
+- ARM_DISARM (400): p1 exactly 1 arm / exactly 0 disarm (ArduPilot compares with 1.0 and
+  0.0; `p1 >= 0.5` let +inf, 1e30 and 3.4e38 arm), p2 exactly 21196 force (arm past the
+  landed and mission checks; disarm in the air).
 - NAV_TAKEOFF (22): altitude above home in p7 (COMMAND_LONG: what MAVSDK and MAVProxy send;
-  NaN: MIS_TKO_ALT); COMMAND_INT z in its frame. p4 yaw deg (NaN: keep; ±inf: DENIED, as
-  for NAV_LAND and DO_REPOSITION).
+  NaN: MIS_TKO_ALT); COMMAND_INT z in its frame. p4 yaw deg (NaN: keep, as for NAV_LAND and
+  DO_REPOSITION).
 - NAV_LAND (21), NAV_RETURN_TO_LAUNCH (20), MISSION_START (300, p1 first item),
   DO_SET_MODE (176: p2/p3 PX4 main/sub, or p2 >= 65536 a full custom_mode),
   DO_REPOSITION (192: p4 yaw deg, p5/p6 lat/lon, p7 altitude AMSL; NaN: unchanged),
   DO_SET_MISSION_CURRENT (224), DO_CHANGE_SPEED (178), GET_HOME_POSITION (410),
   REQUEST_MESSAGE (512: ack, then the message at once), REQUEST_AUTOPILOT_CAPABILITIES (520),
   SET_MESSAGE_INTERVAL (511: p1 id, p2 µs, −1 off, 0 default), GET_MESSAGE_INTERVAL (510).
+
+Commands take only the values the spec gives them (`RULES`, one check per param): a param
+outside them (NaN where NaN means nothing, ±inf, a huge number, a fraction where an integer
+or an enum is meant) makes the command DENIED with a STATUSTEXT naming it, before anything
+is acted on. Reserved and empty params may be 0 or NaN, what clients send for "unused"
+(QGroundControl and MAVProxy 0, MAVSDK NaN).
 """
 from __future__ import annotations
 
@@ -34,14 +41,13 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.gcs.commander import FORCE_MAGIC, Commander
-from autopilot.gcs.mission import (GLOBAL_AMSL_FRAMES, GLOBAL_FRAMES, INT32_MAX, LOCAL_FRAMES, MAX_SPEED_M_S,
-                                   MissionItem, Peer)
+from autopilot.gcs.mission import (GLOBAL_AMSL_FRAMES, GLOBAL_FRAMES, INT32_MAX, LOCAL_FRAMES, MAX_RADIUS_M,
+                                   MAX_RANGE_M, MAX_SPEED_M_S, MissionItem, Peer, yaw_ok)
 from autopilot.gcs.modes import mode_from_custom, mode_from_do_set_mode
 from autopilot.gcs.telemetry import ON_REQUEST, STREAMABLE, StreamScheduler, Telemetry
 
 M = mavlink
 DEDUP_WINDOW_S = 2.5
-YAW_IN_PARAM4 = frozenset((M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_LAND, M.MAV_CMD_DO_REPOSITION))  # degrees
 QUERIES = frozenset((M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_GET_HOME_POSITION, M.MAV_CMD_GET_MESSAGE_INTERVAL,
                      M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES))
 
@@ -69,6 +75,107 @@ def from_int(msg: mavlink.MAVLink_command_int_message) -> Command:
     x = math.nan if msg.x == INT32_MAX else msg.x / scale
     y = math.nan if msg.y == INT32_MAX else msg.y / scale
     return Command(msg.command, (msg.param1, msg.param2, msg.param3, msg.param4), x, y, msg.z, msg.frame)
+
+
+# --- what each param may be ------------------------------------------------------------
+Check = Callable[[float], bool]
+UINT16_MAX = 0xFFFF
+UINT32_MAX = 0xFFFFFFFF
+MAX_COMMAND_ALT_M = 20000.0  # |altitude| a command may carry in any frame (AMSL or relative): beyond is garbage
+
+
+def reserved(v: float) -> bool:
+    """A reserved or empty param: 0 or NaN, what clients send for "unused"."""
+    return v == 0.0 or math.isnan(v)
+
+
+def integer(lo: int, hi: int, nan: bool = False) -> Check:
+    """An integer (or enum) lo..hi; NaN only where the spec gives it a meaning (`nan`)."""
+    return lambda v: (nan and math.isnan(v)) or (math.isfinite(v) and v == int(v) and lo <= v <= hi)
+
+
+def real(lo: float, hi: float, nan: bool = False) -> Check:
+    """A number lo..hi; NaN only where the spec gives it a meaning (`nan`)."""
+    return lambda v: (nan and math.isnan(v)) or lo <= v <= hi  # NaN and ±inf fail the comparison
+
+
+def one_of(*values: float, nan: bool = False) -> Check:
+    return lambda v: (nan and math.isnan(v)) or v in values
+
+
+def speed(v: float) -> bool:
+    """DO_CHANGE_SPEED p2: m/s up to MAX_SPEED_M_S, −1 unchanged, −2 back to the parameter."""
+    return v in (-1.0, -2.0) or 0.0 < v <= MAX_SPEED_M_S
+
+
+def interval(v: float) -> bool:
+    """SET_MESSAGE_INTERVAL p2: µs that MESSAGE_INTERVAL's int32 can carry, −1 off, 0 default."""
+    return v == -1.0 or 0.0 <= v <= INT32_MAX
+
+
+ALTITUDE = real(-MAX_COMMAND_ALT_M, MAX_COMMAND_ALT_M, nan=True)  # NaN: unchanged / the default
+RESPONSE_TARGET = integer(0, 2, nan=True)  # 0 default, 1 requester, 2 broadcast: answered to the requester
+POSITION, NONE = True, False  # x/y: a position (NaN/NaN: here) or reserved
+R = reserved
+
+
+@dataclass(frozen=True)
+class Rule:
+    """Checks of p1-p4 and z (p7), and whether x/y (p5/p6) are a position."""
+
+    params: tuple[Check, Check, Check, Check]
+    xy: bool
+    z: Check
+
+
+RULES: dict[int, Rule] = {
+    M.MAV_CMD_COMPONENT_ARM_DISARM: Rule((one_of(0.0, 1.0), one_of(0.0, FORCE_MAGIC, nan=True), R, R), NONE, R),
+    M.MAV_CMD_NAV_TAKEOFF: Rule((real(-90.0, 90.0, nan=True), R, R, yaw_ok), POSITION, ALTITUDE),  # p1 pitch
+    M.MAV_CMD_NAV_LAND: Rule((ALTITUDE, integer(0, 2, nan=True), R, yaw_ok), POSITION, ALTITUDE),  # abort alt, mode
+    M.MAV_CMD_NAV_RETURN_TO_LAUNCH: Rule((R, R, R, R), NONE, R),
+    M.MAV_CMD_MISSION_START: Rule((integer(0, UINT16_MAX, nan=True), integer(-1, UINT16_MAX, nan=True), R, R),
+                                  NONE, R),
+    M.MAV_CMD_DO_SET_MODE: Rule((integer(0, 255), integer(0, UINT32_MAX), integer(0, 255), R), NONE, R),
+    M.MAV_CMD_DO_REPOSITION: Rule((real(-1.0, MAX_SPEED_M_S, nan=True),  # p1 ground speed, −1 default
+                                   integer(0, 3, nan=True), real(-MAX_RADIUS_M, MAX_RADIUS_M, nan=True), yaw_ok),
+                                  POSITION, ALTITUDE),
+    M.MAV_CMD_DO_SET_MISSION_CURRENT: Rule((integer(-1, UINT16_MAX), one_of(0.0, 1.0, nan=True), R, R), NONE, R),
+    M.MAV_CMD_DO_CHANGE_SPEED: Rule((integer(0, 3, nan=True), speed, real(-2.0, 100.0, nan=True), R), NONE, R),
+    M.MAV_CMD_GET_HOME_POSITION: Rule((R, R, R, R), NONE, R),
+    M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: Rule((one_of(0.0, 1.0, nan=True), R, R, R), NONE, R),
+    M.MAV_CMD_REQUEST_MESSAGE: Rule((integer(0, UINT16_MAX), R, R, R), NONE, RESPONSE_TARGET),
+    M.MAV_CMD_SET_MESSAGE_INTERVAL: Rule((integer(0, UINT16_MAX), interval, R, R), NONE, RESPONSE_TARGET),
+    M.MAV_CMD_GET_MESSAGE_INTERVAL: Rule((integer(0, UINT16_MAX), R, R, R), NONE, R),
+}
+
+
+def refusal(cmd: Command) -> str | None:
+    """The first param outside what the spec gives `cmd` ("param1 inf"), or None."""
+    rule = RULES[cmd.command]
+    for i, (check, v) in enumerate(zip(rule.params, cmd.params), start=1):
+        if not check(v):
+            return f"param{i} {v:g}"
+    if rule.xy:
+        x_ok, y_ok = _position_ok(cmd)
+    else:
+        x_ok, y_ok = reserved(cmd.x), reserved(cmd.y)
+    for i, ok, v in ((5, x_ok, cmd.x), (6, y_ok, cmd.y)):
+        if not ok:
+            return f"param{i} {v:g}"
+    return None if rule.z(cmd.z) else f"param7 {cmd.z:g}"
+
+
+def _position_ok(cmd: Command) -> tuple[bool, bool]:
+    """x/y as a position: both NaN (here), or latitude/longitude (global frames) or metres within
+    MAX_RANGE_M (local); in another frame reserved."""
+    x, y = cmd.x, cmd.y
+    if math.isnan(x) and math.isnan(y):
+        return True, True
+    if cmd.frame in GLOBAL_FRAMES:
+        return -90.0 <= x <= 90.0, -180.0 <= y <= 180.0
+    if cmd.frame in LOCAL_FRAMES:
+        return abs(x) <= MAX_RANGE_M, abs(y) <= MAX_RANGE_M
+    return reserved(x), reserved(y)
 
 
 class CommandHandler:
@@ -140,12 +247,15 @@ class CommandHandler:
         c = self.commander
         p1, p2, p3, p4 = cmd.params
         k = cmd.command
-        if k in YAW_IN_PARAM4 and math.isinf(p4):  # NaN means "keep the heading"; ±inf means nothing
-            c.statustext(M.MAV_SEVERITY_WARNING, f"Command {k} denied: yaw {p4:g}")
+        if k not in RULES:
+            return M.MAV_RESULT_UNSUPPORTED, []
+        bad = refusal(cmd)
+        if bad is not None:  # nothing is acted on: the arm state, mode, mission and streams stay
+            c.statustext(M.MAV_SEVERITY_WARNING, f"{_name(k)} denied: {bad}")
             return M.MAV_RESULT_DENIED, []
-        if k == M.MAV_CMD_COMPONENT_ARM_DISARM:
+        if k == M.MAV_CMD_COMPONENT_ARM_DISARM:  # p1 is exactly 1.0 or 0.0 here
             force = p2 == FORCE_MAGIC
-            return (c.arm(force) if p1 >= 0.5 else c.disarm(force)), []
+            return (c.arm(force) if p1 == 1.0 else c.disarm(force)), []
         if k == M.MAV_CMD_NAV_TAKEOFF:
             return c.takeoff(self._altitude_above_home(cmd), p4), []
         if k == M.MAV_CMD_NAV_LAND:
@@ -154,7 +264,7 @@ class CommandHandler:
         if k == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             return c.return_to_launch(), []
         if k == M.MAV_CMD_MISSION_START:
-            first = 0 if math.isnan(p1) else int(p1) if math.isfinite(p1) else -1  # ±inf: no such item
+            first = 0 if math.isnan(p1) else int(p1)
             return c.start_mission(first), []
         if k == M.MAV_CMD_DO_SET_MODE:
             mode = mode_from_do_set_mode(p2, p3)
@@ -167,15 +277,13 @@ class CommandHandler:
             item = MissionItem(0, frame, k, x=cmd.x, y=cmd.y, z=cmd.z)
             return c.reposition(item, p4), []
         if k == M.MAV_CMD_DO_SET_MISSION_CURRENT:
-            seq = c.store.current if p1 == -1 else int(p1) if math.isfinite(p1) else -2  # -1: the current item
+            seq = c.store.current if p1 == -1 else int(p1)  # -1: the current item
             reason = c.set_current_item(seq)
             if reason is not None:
                 c.statustext(M.MAV_SEVERITY_WARNING, f"Set current item failed: {reason}")
                 return M.MAV_RESULT_DENIED, []
             return M.MAV_RESULT_ACCEPTED, []
         if k == M.MAV_CMD_DO_CHANGE_SPEED:
-            if not (p2 in (-1.0, -2.0) or (math.isfinite(p2) and 0.0 < p2 <= MAX_SPEED_M_S)):
-                return M.MAV_RESULT_DENIED, []
             c.speeds.set(p1, p2)  # until the mode changes; MIS_SPEED & co. stay as they are
             return M.MAV_RESULT_ACCEPTED, []
         if k == M.MAV_CMD_GET_HOME_POSITION:
@@ -183,18 +291,16 @@ class CommandHandler:
         if k == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             return self._request(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
         if k == M.MAV_CMD_REQUEST_MESSAGE:
-            return self._request(int(p1) if math.isfinite(p1) else -1)
+            return self._request(int(p1))
         if k == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             return self._set_interval(peer, p1, p2), []
         if k == M.MAV_CMD_GET_MESSAGE_INTERVAL:
-            mid = int(p1) if math.isfinite(p1) else -1
-            if not 0 <= mid <= 0xFFFF:  # not a message id: MESSAGE_INTERVAL could not even carry it
-                return M.MAV_RESULT_DENIED, []
+            mid = int(p1)
             sched = self.schedulers[peer.link]
             iv = sched.intervals.get(mid) if mid in STREAMABLE else 0
             interval_us = 0 if mid not in STREAMABLE else (-1 if iv is None else min(int(round(iv * 1e6)), INT32_MAX))
             return M.MAV_RESULT_ACCEPTED, [M.MAVLink_message_interval_message(mid, interval_us)]
-        return M.MAV_RESULT_UNSUPPORTED, []
+        raise AssertionError(f"a rule without a handler: {k}")  # pragma: no cover - RULES lists the handled
 
     def _altitude_above_home(self, cmd: Command) -> float:
         """NAV_TAKEOFF altitude above home: COMMAND_LONG p7 as is; COMMAND_INT z in its frame."""
@@ -218,8 +324,8 @@ class CommandHandler:
         return M.MAV_RESULT_ACCEPTED, msgs
 
     def _set_interval(self, peer: Peer, p1: float, p2: float) -> int:
-        mid = int(p1) if math.isfinite(p1) else -1
-        if mid not in STREAMABLE or not math.isfinite(p2) or p2 > INT32_MAX:  # MESSAGE_INTERVAL: int32 µs
+        mid = int(p1)
+        if mid not in STREAMABLE:
             return M.MAV_RESULT_DENIED
         sched = self.schedulers[peer.link]
         if p2 == 0:
@@ -229,6 +335,12 @@ class CommandHandler:
         else:
             sched.set_interval(mid, p2 * 1e-6)
         return M.MAV_RESULT_ACCEPTED
+
+
+def _name(command: int) -> str:
+    """COMPONENT_ARM_DISARM for 400 (the MAV_CMD name without its prefix, to fit a STATUSTEXT)."""
+    entry = M.enums["MAV_CMD"].get(command)
+    return entry.name.removeprefix("MAV_CMD_") if entry is not None else str(command)
 
 
 def _same(a: Command, b: Command) -> bool:

@@ -133,7 +133,8 @@ def _optional_nonneg(v: float) -> bool:
     return math.isnan(v) or (_finite(v) and v >= 0.0)
 
 
-def _yaw_ok(v: float) -> bool:
+def yaw_ok(v: float) -> bool:
+    """A yaw in degrees as items and commands carry it: NaN (keep the heading) or within ±360."""
     return math.isnan(v) or (_finite(v) and abs(v) <= 360.0)
 
 
@@ -182,7 +183,7 @@ def validate_item(item: MissionItem) -> int:
             return R.MAV_MISSION_INVALID_PARAM2
         if not (math.isnan(p3) or _finite(p3)):
             return R.MAV_MISSION_INVALID_PARAM3
-        if not _yaw_ok(p4):
+        if not yaw_ok(p4):
             return R.MAV_MISSION_INVALID_PARAM4
         return _position_result(item, optional=False)
     if c == mavlink.MAV_CMD_NAV_LOITER_TURNS:
@@ -198,13 +199,13 @@ def validate_item(item: MissionItem) -> int:
     if c == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
         return R.MAV_MISSION_ACCEPTED
     if c == mavlink.MAV_CMD_NAV_LAND:
-        if not _yaw_ok(p4):
+        if not yaw_ok(p4):
             return R.MAV_MISSION_INVALID_PARAM4
         if f == mavlink.MAV_FRAME_MISSION:
             return R.MAV_MISSION_ACCEPTED
         return _position_result(replace(item, z=math.nan), optional=True)
     if c == mavlink.MAV_CMD_NAV_TAKEOFF:
-        if not _yaw_ok(p4):
+        if not yaw_ok(p4):
             return R.MAV_MISSION_INVALID_PARAM4
         return _position_result(item, optional=True) if _finite(item.z) else R.MAV_MISSION_INVALID_PARAM7
     if c == mavlink.MAV_CMD_DO_CHANGE_SPEED:
@@ -216,7 +217,7 @@ def validate_item(item: MissionItem) -> int:
     if c == MAV_CMD_OCTO_STEP:
         if not (_finite(p1) and p1 >= 0.0):
             return R.MAV_MISSION_INVALID_PARAM1
-        if not _yaw_ok(p4):
+        if not yaw_ok(p4):
             return R.MAV_MISSION_INVALID_PARAM4
         return _position_result(item, optional=False)
     if c == MAV_CMD_OCTO_CIRCLE:
@@ -229,7 +230,7 @@ def validate_item(item: MissionItem) -> int:
             return R.MAV_MISSION_INVALID_PARAM2
         if not (_finite(p3) and 0.0 < p3 <= MAX_TURNS):
             return R.MAV_MISSION_INVALID_PARAM3
-        if not _yaw_ok(p4):
+        if not yaw_ok(p4):
             return R.MAV_MISSION_INVALID_PARAM4
         return _position_result(item, optional=False)
     return R.MAV_MISSION_UNSUPPORTED  # pragma: no cover - SUPPORTED_COMMANDS is exhaustive
