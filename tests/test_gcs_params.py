@@ -125,3 +125,12 @@ def test_a_live_gain_change_changes_the_flight() -> None:
         b.v.run(1.5)
         heights.append(-b.v.plant.measured().position_ned[2])
     assert heights[0] > 0.5 and heights[1] < 0.5 * heights[0]
+
+
+def test_a_set_of_another_param_type_is_refused_not_read_as_a_float() -> None:
+    """INT32 1 sent bytewise is the REAL32 1.4e-45, inside ABS_EPS's range: it was set."""
+    b = Bench()
+    old = b.table.get("ABS_EPS")
+    out = b.feed(M.MAVLink_param_set_message(1, 1, b"ABS_EPS", 1.4e-45, M.MAV_PARAM_TYPE_INT32))
+    assert out[0].param_value == old and b.table.get("ABS_EPS") == old
+    assert b.texts == ["ABS_EPS refused: type is not REAL32"]

@@ -6,7 +6,9 @@ by name (param_index −1) or by index; PARAM_SET → PARAM_VALUE echo. Every pa
 MAV_PARAM_TYPE_REAL32 and is stored as the float32 it was set to, so the echo has exactly
 the value the client sent (a client accepts a set only on an exact echo). A refused value
 (non-finite, out of range, not an integer where one is needed, inconsistent with another
-parameter) is answered with the old value and a STATUSTEXT saying why.
+parameter) is answered with the old value and a STATUSTEXT saying why; so is a PARAM_SET of
+another param_type, whose value would be an integer's bytes read as a float (bytewise
+encoding: INT32 1 is REAL32 1.4e-45, a value in range for most parameters).
 
 Changes take effect at once: controller gains are written into
 `AbsmcController.packed_gains` (offsets `autopilot.gains.G_*`), which the kernel reads on
@@ -222,7 +224,8 @@ class ParamProtocol:
             if name not in self.table.index:
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Unknown parameter {name}")
                 return True
-            reason = self.table.set(name, msg.param_value)
+            reason = ("type is not REAL32" if msg.param_type != REAL32
+                      else self.table.set(name, msg.param_value))
             if reason is not None:
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, f"{name} refused: {reason}")
             value = self.table.message(self.table.index[name])
