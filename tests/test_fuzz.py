@@ -132,14 +132,19 @@ def test_every_message_type_with_odd_values_is_handled_without_error(seed: int) 
 
 
 def odd_mission(rng: random.Random) -> list[mavlink.MAVLink_message]:
-    """1-4 items of the commands the autopilot flies, in any frame, with odd parameters."""
+    """1-4 items of the commands the autopilot flies, in any frame, with odd parameters; half of
+    them after a NAV_TAKEOFF to 2 m, as real missions begin (a first item that does not leave
+    the ground is refused: autopilot/gcs/feasibility.py)."""
     lat7, lon7 = int(DEFAULT_HOME.lat_deg * 1e7), int(DEFAULT_HOME.lon_deg * 1e7)
 
     def param() -> float:
         return rng.choice((0.0, -1.0, math.nan, math.inf, -math.inf, 1e38, 0.5, 2.0, 10.0, 360.0, -720.0)) \
             if rng.random() < 0.2 else rng.uniform(-20.0, 20.0)
     items = []
-    for seq in range(rng.randint(1, 4)):
+    if rng.random() < 0.5:
+        items.append(M.MAVLink_mission_item_int_message(1, 1, 0, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                                        M.MAV_CMD_NAV_TAKEOFF, 0, 1, 0, 0, 0, math.nan, 0, 0, 2.0, 0))
+    for seq in range(len(items), len(items) + rng.randint(1, 4)):
         frame = rng.choice((M.MAV_FRAME_GLOBAL, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
                             M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT))
         if frame == M.MAV_FRAME_LOCAL_NED:  # metres x 1e4
@@ -302,7 +307,7 @@ def test_garbage_parameter_values_and_modes_change_nothing() -> None:
 def test_well_formed_uploads_of_odd_missions_are_flown_or_refused() -> None:
     rng = random.Random(7)
     flown = 0
-    for _ in range(60):
+    for _ in range(100):
         v, link = vehicle()
         try:
             with warnings.catch_warnings():

@@ -513,3 +513,26 @@ def test_positions_beyond_the_globe_or_half_unset_are_denied() -> None:
     assert b.c.mode == FlightMode.AUTO_LOITER
     b.v.run(0.5)
     assert np.all(np.isfinite(np.array(b.v.log_ref)))
+
+
+# --- feasibility before a flight from the ground (issue 8, item 4) -----------------------
+
+def test_a_stored_mission_that_would_not_take_off_is_not_started_from_the_ground() -> None:
+    """Uploaded in the air (no takeoff check then), flown from the ground: MISSION_START, DO_SET_MODE
+    and arming in AUTO.MISSION refuse it with the reason instead of sitting armed on the ground."""
+    from autopilot.gcs.mission import MissionItem
+    b = Bench()
+    b.v.upload([MissionItem(0, M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_CMD_NAV_WAYPOINT, z=0.0),
+                MissionItem(1, M.MAV_FRAME_MISSION, M.MAV_CMD_NAV_LAND, param4=NAN, x=NAN, y=NAN, z=NAN)])
+    b.c.arm()
+    assert b.result(M.MAV_CMD_MISSION_START, 0) == M.MAV_RESULT_DENIED
+    assert "Mission rejected: item 0 at 0.00 m, no takeoff" in [m.text for m in b.c.outbox
+                                                              if m.get_type() == "STATUSTEXT"]
+    b.later()
+    assert b.result(M.MAV_CMD_DO_SET_MODE, 129, 4, 4) == M.MAV_RESULT_DENIED
+    assert b.c.mode == FlightMode.AUTO_LOITER and b.c.executor is None
+    b.c.disarm()
+    b.c.set_mode(FlightMode.AUTO_MISSION)
+    assert b.c.prearm_failures() == ["mission invalid"]
+    b.v.upload(circle_mission())
+    assert b.c.prearm_failures() == []

@@ -10,7 +10,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.gcs.mission import (ITEM_TIMEOUT_S, MAV_CMD_OCTO_CIRCLE, MAV_CMD_OCTO_STEP, MAX_RETRIES, MissionItem,
                                    MissionProtocol, MissionStore, Peer, item_from_int, item_to_int, validate_item)
-from autopilot.gcs.mission_executor import check_reachable
+from autopilot.gcs.feasibility import check_mission
+from autopilot.gcs.mission_executor import FlightSettings
 from autopilot.geodesy import DEFAULT_HOME, LocalTangentPlane
 
 M = mavlink
@@ -39,15 +40,16 @@ def wire(msg: M.MAVLink_message) -> M.MAVLink_message:
 class Harness:
     """A MissionProtocol whose answers are collected; `deny` makes it refuse changes."""
 
-    def __init__(self, max_items: int = 500) -> None:
+    def __init__(self, max_items: int = 500, landed: bool = True) -> None:
         self.clock = Clock()
+        self.settings = FlightSettings()
         self.store = MissionStore()
         self.out: list[M.MAVLink_message] = []
         self.texts: list[str] = []
         self.deny: str | None = None
         self.proto = MissionProtocol(self.store, lambda peer, m: self.out.append(wire(m)),
                                      deny_change=lambda: self.deny,
-                                     check_mission=lambda items: check_reachable(items, LTP),
+                                     check_mission=lambda items: check_mission(items, LTP, self.settings, landed),
                                      statustext=lambda sev, text: self.texts.append(text),
                                      clock=self.clock, max_items=max_items)
 
@@ -378,3 +380,141 @@ def test_upload_of_100_items_at_10_percent_loss(seed: int) -> None:
         assert repr(got) == repr(item_from_int(wire(sent)))  # repr: NaN equals NaN
     print(f"100 items at 10 % loss (seed {seed}): {t:.2f} s, {gcs.dropped} packets dropped")
     assert t < 30.0
+
+
+# --- feasibility (autopilot/gcs/feasibility.py, PX4's MissionFeasibilityChecker) -----------
+
+def _refused(h: Harness, items: list[M.MAVLink_mission_item_int_message], result: int, text: str) -> None:
+    """The upload of `items` is refused with `result` and a STATUSTEXT starting with `text`, and
+    the mission stored before (the paper's circle) is intact."""
+    assert h.upload(circle_items()).type == M.MAV_MISSION_ACCEPTED
+    before = h.store.items
+    h.texts.clear()
+    for i, m in enumerate(items):
+        m.seq = i
+    ack = h.upload(items)
+    assert ack.type == result, (ack.type, result, h.texts)
+    assert h.store.items == before and h.proto.upload is None
+    assert any(t.startswith(text) for t in h.texts), h.texts
+
+
+def takeoff(seq: int, alt: float = 2.0, frame: int = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+            ) -> M.MAVLink_mission_item_int_message:
+    return M.MAVLink_mission_item_int_message(1, 1, seq, frame, M.MAV_CMD_NAV_TAKEOFF, 0, 1, 0, 0, 0, math.nan,
+                                              0, 0, alt, 0)
+
+
+@pytest.mark.parametrize("below", [
+    wp(1, alt=-0.5),                                                           # relative frame
+    wp(1, alt=DEFAULT_HOME.alt_m - 1.0, frame=M.MAV_FRAME_GLOBAL_INT),          # AMSL below home
+    M.MAVLink_mission_item_int_message(1, 1, 1, M.MAV_FRAME_LOCAL_NED, MAV_CMD_OCTO_STEP, 0, 1, 1.0, 0, 0, 0,
+                                       10000, 0, 0.5, 0),                     # local z down 0.5 m
+])
+def test_an_item_below_home_is_refused(below: M.MAVLink_mission_item_int_message) -> None:
+    """It was accepted down to 100 m below home; the ground here is the plane at home's altitude."""
+    _refused(Harness(), [takeoff(0), below], M.MAV_MISSION_INVALID_PARAM7, "Mission rejected: item 1 below home")
+
+
+def test_an_item_at_ground_level_after_a_takeoff_and_landings_are_not_below_home() -> None:
+    h = Harness()
+    land = M.MAVLink_mission_item_int_message(1, 1, 2, M.MAV_FRAME_GLOBAL_INT, M.MAV_CMD_NAV_LAND, 0, 1, 0, 0, 0,
+                                              math.nan, 0, 0, -50.0, 0)  # z of NAV_LAND is not flown
+    assert h.upload([takeoff(0), wp(1, alt=0.0), land]).type == M.MAV_MISSION_ACCEPTED
+
+
+def test_the_first_waypoint_farther_than_mis_dist_1wp_is_refused_later_ones_are_not() -> None:
+    h = Harness()
+    assert h.settings.first_waypoint_max_m == 100.0
+    far = wp(0, north=150.0, alt=3.0)
+    _refused(h, [far], M.MAV_MISSION_INVALID_PARAM5_X, "First waypoint too far away: 150m, 100 max")
+    assert h.upload([wp(0), wp(1, north=150.0)]).type == M.MAV_MISSION_ACCEPTED  # only the first counts (PX4)
+    assert h.upload([takeoff(0), wp(1, north=150.0)]).type == M.MAV_MISSION_ACCEPTED  # a takeoff here is the first
+    h.settings.first_waypoint_max_m = 0.0  # off
+    far.seq = 0
+    assert h.upload([far]).type == M.MAV_MISSION_ACCEPTED
+
+
+def test_a_mission_that_would_not_leave_the_ground_is_refused_on_the_ground() -> None:
+    h = Harness()
+    needed = h.settings.acceptance_radius + 0.15
+    _refused(h, [wp(0, alt=needed - 0.05)], M.MAV_MISSION_INVALID_PARAM7, "Mission rejected: item 0 at 0.20 m")
+    assert "First item must climb to 0.25 m: add NAV_TAKEOFF" in h.texts
+    _refused(h, [takeoff(0, alt=0.1)], M.MAV_MISSION_INVALID_PARAM7, "Mission rejected: item 0 at 0.10 m")
+    loiter_here = M.MAVLink_mission_item_int_message(1, 1, 0, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                                     M.MAV_CMD_NAV_LOITER_TIME, 0, 1, 5.0, 0, 0, 0, 0, 0, math.nan, 0)
+    _refused(h, [loiter_here], M.MAV_MISSION_INVALID_PARAM7, "Mission rejected: item 0 at 0.00 m")
+    land = M.MAVLink_mission_item_int_message(1, 1, 0, M.MAV_FRAME_MISSION, M.MAV_CMD_NAV_LAND, 0, 1, 0, 0, 0,
+                                              math.nan, 0, 0, 0.0, 0)
+    _refused(h, [land], M.MAV_MISSION_INVALID, "Mission rejected: starts with landing")
+    speed = M.MAVLink_mission_item_int_message(1, 1, 0, M.MAV_FRAME_MISSION, M.MAV_CMD_DO_CHANGE_SPEED, 0, 1,
+                                               1.0, 2.0, -1.0, 0, 0, 0, 0.0, 0)
+    ok = [speed, wp(1, alt=needed + 0.01)]  # DO_CHANGE_SPEED first is not flown; the waypoint climbs enough
+    ok[1].seq = 1
+    assert h.upload(ok).type == M.MAV_MISSION_ACCEPTED
+    assert Harness(landed=False).upload([land]).type == M.MAV_MISSION_ACCEPTED  # in the air: a landing is fine
+
+
+def test_a_home_row_then_a_takeoff_is_flown_as_mavproxy_uploads_ardupilot_style_files() -> None:
+    """A standard WPL (home line, NAV_TAKEOFF, ...) through MAVProxy: item 0 is a waypoint on the
+    ground at home, reached where the vehicle stands; the takeoff after it climbs."""
+    home_row = wp(0, north=0.0, east=0.0, alt=DEFAULT_HOME.alt_m, frame=M.MAV_FRAME_GLOBAL_INT)
+    assert Harness().upload([home_row, takeoff(1), wp(2)]).type == M.MAV_MISSION_ACCEPTED
+    h = Harness()
+    _refused(h, [home_row, takeoff(1, alt=0.1)], M.MAV_MISSION_INVALID_PARAM7, "Mission rejected: item 1 at 0.10 m")
+
+
+def _as_mavproxy_uploads(path) -> list[M.MAVLink_mission_item_int_message]:
+    """What MAVProxy's `wp load` sends for a WPL file: every line an item (the home line too),
+    x/y scaled by its has_location rule (gcs_tools.missions' `mavproxy` reading)."""
+    from gcs_tools import missions as ms
+    return [it.to_message(1, 1) for it in ms.read_wpl(path, flavour="mavproxy", home_item="no").items]
+
+
+@pytest.mark.parametrize("name", ["circle", "step"])
+def test_octo_gcs_mission_files_through_mavproxy_wp_load_fly_or_are_refused_clearly(tmp_path, name: str) -> None:
+    """The issue's case: MAVProxy uploaded the default file's home row as item 0, a NAV_WAYPOINT
+    at ground level; the vehicle accepted it and sat armed on the ground at item 1/3. Now the
+    default (spec) file is refused naming the home row, and the --flavour mavproxy file flies."""
+    from gcs_tools import missions as ms
+    paper = ms.circle_mission() if name == "circle" else ms.step_mission()
+    spec = ms.write_wpl(tmp_path / "spec.waypoints", paper)
+    mavproxy = ms.write_wpl(tmp_path / "mavproxy.waypoints", paper, flavour="mavproxy")
+    h = Harness()
+    assert h.upload(_as_mavproxy_uploads(spec)).type == M.MAV_MISSION_INVALID_PARAM7
+    assert h.texts[-3:] == ["Mission rejected: item 0 at 0.00 m, no takeoff",
+                            "First item must climb to 0.25 m: add NAV_TAKEOFF",
+                            "Item 0 is a home row? Use --flavour mavproxy"]
+    assert h.store.items == ()
+    assert h.upload(_as_mavproxy_uploads(mavproxy)).type == M.MAV_MISSION_ACCEPTED
+    assert [i.command for i in h.store.items] == [p.command for p in paper]
+
+
+def test_the_mavproxy_flavour_file_uploaded_as_mavproxy_does_flies_and_disarms(tmp_path) -> None:
+    """The other half of "flies or is refused, never armed and stuck": through the link, armed
+    and started as MAVProxy does (`arm throttle`, `long MISSION_START`)."""
+    import time
+
+    from gcs_inprocess import InProcessVehicle
+    from gcs_tools import missions as ms
+
+    from autopilot.gcs.link import EndpointConfig, GcsLink
+    v = InProcessVehicle(speedup=1e9)
+    link = GcsLink(v.commander, [EndpointConfig("127.0.0.1", 0, "127.0.0.1", 9, 10.0)])
+    v.link = link
+    try:
+        v.run(0.2)
+        path = ms.write_wpl(tmp_path / "step.waypoints", ms.step_mission(hold_s=2.0), flavour="mavproxy")
+        items = _as_mavproxy_uploads(path)
+        link.dispatch(M.MAVLink_mission_count_message(1, 1, len(items), 0), GCS, time.monotonic())
+        for item in items:
+            link.dispatch(item, GCS, time.monotonic())
+        assert len(v.commander.store.items) == 2
+        for command in (M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_CMD_MISSION_START):
+            link.dispatch(M.MAVLink_command_long_message(1, 1, command, 0, 1.0 if command == 400 else 0.0,
+                                                         0, 0, 0, 0, 0, 0), GCS, time.monotonic())
+        assert link.commands.acks[-2:] == [(400, M.MAV_RESULT_ACCEPTED), (300, M.MAV_RESULT_ACCEPTED)]
+        assert v.run_until(lambda: not v.commander.armed, 30.0)
+        assert v.commander.mission_complete
+        assert v.plant.measured().position_ned == pytest.approx([1.0, 1.0, 0.0], abs=0.05)
+    finally:
+        link.close()

@@ -31,12 +31,12 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.absmc import STATUS_BAD_STATE, AbsmcController
 from autopilot.gains import G_THRUST_FLOOR
-from autopilot.gcs import offboard
+from autopilot.gcs import feasibility, offboard
 from autopilot.gcs.failsafe import LandDetector, Watchdog
-from autopilot.gcs.mission import MAX_ALTITUDE_M, MAX_RANGE_M, MissionItem, MissionStore
+from autopilot.gcs.mission import MAX_ALTITUDE_M, MAX_RANGE_M, MissionItem, MissionStore, Verdict
 from autopilot.gcs.mission_executor import (Context, FlightSettings, HoldForever, MissionExecutor, Move, Program,
-                                            SpeedOverrides, check_reachable, land_phases, rest_at, rtl_phases,
-                                            target_ned, takeoff_phases)
+                                            SpeedOverrides, land_phases, rest_at, rtl_phases, target_ned,
+                                            takeoff_phases)
 from autopilot.gcs.modes import FlightMode
 from autopilot.geodesy import LocalTangentPlane
 from autopilot.state import VehicleState
@@ -111,7 +111,7 @@ class Commander:
         self._landing = False
         self._landed_at: float | None = None
         self._failsafe_since = 0.0
-        self._mission_reachable = True  # cached check_reachable of the stored mission (pre-arm check 4)
+        self._verdict: tuple[tuple, Verdict] | None = None  # the last mission_verdict, by what it depends on
         self.store.listeners.append(self._on_mission_replaced)
         a = controller.airframe
         self.weight_N = controller.nominal[0] * a.gravity
@@ -217,9 +217,19 @@ class Commander:
         if self.mode == FlightMode.AUTO_MISSION:
             if not self.store.items:
                 fails.append("no mission")
-            elif not self._mission_reachable:
+            elif not self.mission_verdict(self._resume_item()).ok:
                 fails.append("mission invalid")
         return fails
+
+    def mission_verdict(self, first: int) -> Verdict:
+        """`feasibility.check_mission` of the stored mission flown from item `first` now (cached:
+        SYS_STATUS asks every second, and a 500-item mission takes milliseconds to check)."""
+        s = self.settings
+        key = (self.store.items, first, self.detector.landed, s.acceptance_radius, s.first_waypoint_max_m)
+        if self._verdict is None or self._verdict[0] != key:
+            self._verdict = (key, feasibility.check_mission(self.store.items, self.ltp, s, self.detector.landed,
+                                                            first))
+        return self._verdict[1]
 
     def mission_state(self) -> int:
         """MISSION_CURRENT.mission_state (MISSION_STATE)."""
@@ -300,9 +310,8 @@ class Commander:
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, "Mission mode denied: no mission")
                 return R_DENIED
             if self.armed:
-                self._start_executor(self._resume_item())
-            else:
-                self._enter(FlightMode.AUTO_MISSION, None)
+                return self._start_checked(self._resume_item())
+            self._enter(FlightMode.AUTO_MISSION, None)
             return R_ACCEPTED
         if mode == FlightMode.AUTO_TAKEOFF:
             return self.takeoff(math.nan)
@@ -359,6 +368,15 @@ class Commander:
         ex = self.executor
         if self.flying_mission() and ex is not None and ex.seq == first:
             return R_ACCEPTED  # a resent MISSION_START must not restart the item
+        return self._start_checked(first)
+
+    def _start_checked(self, first: int) -> int:
+        """Fly the mission from `first` if it is feasible from here (from the ground: it takes off)."""
+        verdict = self.mission_verdict(first)
+        if not verdict.ok:
+            for text in verdict.texts:
+                self.statustext(mavlink.MAV_SEVERITY_WARNING, text)
+            return R_DENIED
         self._start_executor(first)
         return R_ACCEPTED
 
@@ -470,7 +488,6 @@ class Commander:
         self.statustext(mavlink.MAV_SEVERITY_INFO, f"Mission started at item {first}")
 
     def _on_mission_replaced(self) -> None:
-        self._mission_reachable = check_reachable(self.store.items, self.ltp) == mavlink.MAV_MISSION_ACCEPTED
         self.mission_started = False
         self.mission_complete = False
         self._mission_current_changed()

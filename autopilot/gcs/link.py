@@ -30,7 +30,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from autopilot.gcs.commander import Commander
 from autopilot.gcs.commands import CommandHandler
 from autopilot.gcs.mission import MissionProtocol, Peer
-from autopilot.gcs.mission_executor import check_reachable
+from autopilot.gcs.feasibility import check_mission
 from autopilot.gcs.modes import base_mode
 from autopilot.gcs.params import ParamProtocol, build_table
 from autopilot.gcs.telemetry import CONTROL_STREAMS, StreamScheduler, Telemetry, control_intervals
@@ -175,7 +175,8 @@ class GcsLink:
                             stream_rates=rates)
         self.params = ParamProtocol(table, self.send, self.queue, commander.statustext, self.broadcast)
         self.missions = MissionProtocol(commander.store, self.send, deny_change=commander.deny_mission_change,
-                                        check_mission=lambda items: check_reachable(items, commander.ltp),
+                                        check_mission=lambda items: check_mission(
+                                            items, commander.ltp, commander.settings, commander.detector.landed),
                                         set_current=commander.set_current_item, statustext=commander.statustext,
                                         clock=clock)
         self.commands = CommandHandler(commander, self.telemetry, self.schedulers, self.send, sysid, compid, clock)

@@ -38,7 +38,6 @@ INT32_MAX = 2**31 - 1
 
 # Bounds of what a mission may ask for (the controller's plausibility bound is 10 km, 100 m/s).
 MAX_RANGE_M = 5000.0
-MIN_ALTITUDE_M = -100.0     # relative to home
 MAX_ALTITUDE_M = 5000.0
 MAX_SPEED_M_S = 20.0
 MAX_ACCEL_M_S2 = 20.0
@@ -166,7 +165,7 @@ def validate_item(item: MissionItem) -> int:
     """MAV_MISSION_RESULT for one item: ACCEPTED, UNSUPPORTED(_FRAME) or INVALID_PARAMn.
 
     Ranges beyond the item's own (distance from home, altitude) need home and are checked
-    by `mission_executor.check_reachable` before the mission replaces the stored one.
+    by `feasibility.check_mission` before the mission replaces the stored one.
     """
     c, f = item.command, item.frame
     if c not in SUPPORTED_COMMANDS:
@@ -260,6 +259,18 @@ class MissionStore:
 
 
 @dataclass(frozen=True)
+class Verdict:
+    """A MAV_MISSION_RESULT for a whole mission and the STATUSTEXTs that explain a refusal."""
+
+    result: int
+    texts: tuple[str, ...] = ()
+
+    @property
+    def ok(self) -> bool:
+        return self.result == R.MAV_MISSION_ACCEPTED
+
+
+@dataclass(frozen=True)
 class Peer:
     """Who a message came from: the endpoint it arrived on and its MAVLink address."""
 
@@ -285,15 +296,16 @@ class MissionProtocol:
     """Upload, download, clear and set-current, as the mission service specifies (no sockets).
 
     `deny_change()` returns a reason when the stored mission may not be replaced now (the
-    Commander: while it flies that mission); `check_mission(items)` returns a
-    MAV_MISSION_RESULT for the whole new mission (reachability needs home);
+    Commander: while it flies that mission); `check_mission(items)` returns the
+    `feasibility.Verdict` for the whole new mission (it needs home and the parameters);
     `set_current(seq)` returns None or the reason it could not. `send(peer, msg)` answers
     on the endpoint the peer talks on.
     """
 
     def __init__(self, store: MissionStore, send: Send, *,
                  deny_change: Callable[[], str | None] = lambda: None,
-                 check_mission: Callable[[Sequence[MissionItem]], int] = lambda items: R.MAV_MISSION_ACCEPTED,
+                 check_mission: Callable[[Sequence[MissionItem]], Verdict] = lambda items: Verdict(
+                     R.MAV_MISSION_ACCEPTED),
                  set_current: Callable[[int], str | None] | None = None,
                  statustext: Callable[[int, str], None] = lambda severity, text: None,
                  clock: Callable[[], float] = time.monotonic, max_items: int = MAX_ITEMS,
@@ -410,14 +422,13 @@ class MissionProtocol:
         if up.next_seq < up.count:
             self._request(up)
             return
-        result = self.check_mission(up.items)
-        if result == R.MAV_MISSION_ACCEPTED:
-            reason = self.deny_change()  # the vehicle may have started flying meanwhile
-            if reason is not None:
-                self._abort(R.MAV_MISSION_DENIED, f"Mission upload denied: {reason}")
-                return
-        if result != R.MAV_MISSION_ACCEPTED:
-            self._abort(result, f"Mission rejected: {_RESULT_NAMES.get(result, result)}")
+        verdict = self.check_mission(up.items)
+        if not verdict.ok:
+            self._abort(verdict.result, *verdict.texts)
+            return
+        reason = self.deny_change()  # the vehicle may have started flying meanwhile
+        if reason is not None:
+            self._abort(R.MAV_MISSION_DENIED, f"Mission upload denied: {reason}")
             return
         self.upload = None
         self.store.replace(up.items)
@@ -425,12 +436,13 @@ class MissionProtocol:
         self._ack(peer, R.MAV_MISSION_ACCEPTED)
         self.statustext(mavlink.MAV_SEVERITY_INFO, f"Mission accepted: {up.count} items")
 
-    def _abort(self, result: int, text: str) -> None:
+    def _abort(self, result: int, *texts: str) -> None:
         up = self.upload
         assert up is not None
         self.upload = None
         self._ack(up.peer, result)
-        self.statustext(mavlink.MAV_SEVERITY_WARNING, text)
+        for text in texts:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, text)
 
     def _on_ack(self, msg: mavlink.MAVLink_message, peer: Peer) -> None:
         """A GCS cancels an upload with an error ACK (the spec's "Canceling Operations")."""

@@ -30,8 +30,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.gcs import segments
-from autopilot.gcs.mission import (GLOBAL_AMSL_FRAMES, GLOBAL_FRAMES, MAV_CMD_OCTO_CIRCLE, MAV_CMD_OCTO_STEP,
-                                   MAX_ALTITUDE_M, MAX_RANGE_M, MIN_ALTITUDE_M, MissionItem)
+from autopilot.gcs.mission import GLOBAL_AMSL_FRAMES, GLOBAL_FRAMES, MAV_CMD_OCTO_CIRCLE, MAV_CMD_OCTO_STEP, MissionItem
 from autopilot.geodesy import LocalTangentPlane
 from autopilot.state import VehicleState
 
@@ -54,6 +53,7 @@ class FlightSettings:
     rtl_altitude: float = 5.0        # m above home (RTL_ALT)
     land_ramp_s: float = 1.0         # s, smoothstep onto the land speed
     disarm_after_land_s: float = 1.0  # s simulated, landed → disarm (COM_DISARM_LAND)
+    first_waypoint_max_m: float = 100.0  # m from home, first item with a position; <= 0 off (MIS_DIST_1WP)
     gcs_timeout_s: float = 5.0       # wall s without a GCS heartbeat (FS_GCS_TIMEOUT)
     gcs_action: int = 1              # 0 warn only, 1 hold then land, 2 land (FS_GCS_ACTION)
     gcs_hold_s: float = 10.0         # wall s of hold before landing (FS_GCS_HOLD)
@@ -134,21 +134,6 @@ def target_ned(item: MissionItem, ltp: LocalTangentPlane, ref: np.ndarray, *, us
     else:
         alt = z if item.frame in GLOBAL_AMSL_FRAMES else home.alt_m + z
     return ltp.geodetic_to_ned(lat, lon, alt)
-
-
-def check_reachable(items: Sequence[MissionItem], ltp: LocalTangentPlane) -> int:
-    """MAV_MISSION_RESULT for the whole mission: every target within MAX_RANGE_M of home and
-    MIN_ALTITUDE_M..MAX_ALTITUDE_M of its altitude."""
-    origin = np.zeros(12)
-    for item in items:
-        if item.command in (mavlink.MAV_CMD_DO_CHANGE_SPEED, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH):
-            continue
-        p = target_ned(item, ltp, origin, use_z=item.command != mavlink.MAV_CMD_NAV_LAND)
-        if math.hypot(p[0], p[1]) > MAX_RANGE_M:
-            return mavlink.MAV_MISSION_INVALID_PARAM5_X
-        if not MIN_ALTITUDE_M <= -p[2] <= MAX_ALTITUDE_M:
-            return mavlink.MAV_MISSION_INVALID_PARAM7
-    return mavlink.MAV_MISSION_ACCEPTED
 
 
 def _yaw_or(deg: float, ref: np.ndarray) -> float:

@@ -28,7 +28,7 @@ from autopilot.absmc import LMA_HISTORY, N_MASS, AbsmcController
 from autopilot.gains import (CHANNELS, G_A, G_A3, G_ADAPT, G_EPS, G_FILTER_WN, G_GAMMA0, G_GAMMA_MAX,
                              G_GAMMA_MIN, G_LAMBDA, G_LMA_LAMBDA, G_LMA_LEAK, G_LMA_RATE, G_LMA_WINDOW,
                              G_THRUST_FLOOR, G_THRUST_HEADROOM, G_TILT_MAX)
-from autopilot.gcs.mission import Peer
+from autopilot.gcs.mission import MAX_RANGE_M, Peer
 from autopilot.gcs.mission_executor import FlightSettings
 
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
@@ -183,6 +183,8 @@ def build_table(controller: AbsmcController, settings: FlightSettings,
     setting("MIS_TKO_ALT", "takeoff_altitude", 0.1, 5000.0, doc="takeoff altitude above home, m")
     setting("RTL_ALT", "rtl_altitude", 0.0, 5000.0, doc="return altitude above home, m")
     setting("COM_DISARM_LAND", "disarm_after_land_s", 0.0, 60.0, doc="disarm after landing, s (simulated)")
+    setting("MIS_DIST_1WP", "first_waypoint_max_m", -1.0, MAX_RANGE_M,
+            doc="farthest first waypoint from home, m; <= 0 off")
     setting("FS_GCS_TIMEOUT", "gcs_timeout_s", 0.5, 600.0, doc="GCS heartbeat loss time, s (wall clock)")
     setting("FS_GCS_ACTION", "gcs_action", 0.0, 2.0, integer=True, doc="GCS loss: 0 warn, 1 hold then land, 2 land")
     setting("FS_GCS_HOLD", "gcs_hold_s", 0.0, 3600.0, doc="GCS loss: hold this long before landing, s (wall)")
