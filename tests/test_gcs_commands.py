@@ -515,7 +515,46 @@ def test_positions_beyond_the_globe_or_half_unset_are_denied() -> None:
     assert np.all(np.isfinite(np.array(b.v.log_ref)))
 
 
-# --- feasibility before a flight from the ground (issue 8, item 4) -----------------------
+# --- COM_DISARM_PRFLT and feasibility before a flight from the ground (issue 8, item 4) ---
+
+def test_armed_on_the_ground_without_a_takeoff_disarms_after_com_disarm_prflt() -> None:
+    """PX4's pre-flight auto-disarm (10 s): a vehicle armed and left on the ground disarms itself."""
+    b = Bench()
+    b.v.speedup = 1.0  # wall time as fast as flight time
+    assert b.c.settings.disarm_preflight_s == 10.0
+    b.c.arm()
+    b.v.run(9.5)
+    assert b.c.armed
+    b.v.run(1.0)
+    assert not b.c.armed
+    assert "Disarmed (no takeoff in 10 s)" in b.v.texts()
+
+
+def test_the_preflight_timeout_needs_both_flight_and_wall_time() -> None:
+    """Lockstep at 20x: 10 s of flight time are half a second of a script's arm-then-start; a
+    stalled simulator: wall seconds without flight time. Neither alone disarms."""
+    b = Bench()
+    b.c.arm()
+    b.v.run(12.0)  # speedup 20: 0.6 s of wall time
+    assert b.c.armed
+    b.v.clock.advance(10.0)
+    b.v.run(0.01)
+    assert not b.c.armed
+
+
+def test_preflight_disarm_off_when_negative_and_never_after_a_takeoff() -> None:
+    b = Bench()
+    b.v.speedup = 1.0
+    b.c.settings.disarm_preflight_s = -1.0
+    b.c.arm()
+    b.v.run(12.0)
+    assert b.c.armed
+    b.c.settings.disarm_preflight_s = 10.0
+    b.c.takeoff(1.0)
+    assert b.v.run_until(lambda: not b.c.detector.landed, 10.0)
+    b.v.run(12.0)  # hovering: in the air, not pre-flight
+    assert b.c.armed
+
 
 def test_a_stored_mission_that_would_not_take_off_is_not_started_from_the_ground() -> None:
     """Uploaded in the air (no takeoff check then), flown from the ground: MISSION_START, DO_SET_MODE

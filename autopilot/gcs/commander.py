@@ -112,6 +112,8 @@ class Commander:
         self._landed_at: float | None = None
         self._failsafe_since = 0.0
         self._verdict: tuple[tuple, Verdict] | None = None  # the last mission_verdict, by what it depends on
+        self._armed_since: tuple[float, float] | None = None  # (flight t, wall) of the first tick armed, no takeoff
+        self._taken_off = False  # since arming (COM_DISARM_PRFLT counts until then)
         self.store.listeners.append(self._on_mission_replaced)
         a = controller.airframe
         self.weight_N = controller.nominal[0] * a.gravity
@@ -151,6 +153,7 @@ class Commander:
                 self.statustext(mavlink.MAV_SEVERITY_INFO, "Landing detected")
             else:
                 self._landing = False
+                self._taken_off = True
                 self.statustext(mavlink.MAV_SEVERITY_INFO, "Takeoff detected")
         ctx = self.context(state)
         if self.armed and not self._on_ground_idle and self.program is not None:
@@ -280,6 +283,8 @@ class Commander:
         self._on_ground_idle = True
         self._landing = False
         self._landed_at = None
+        self._armed_since = None
+        self._taken_off = False
         self.statustext(mavlink.MAV_SEVERITY_INFO, "Armed" + (" (forced)" if force else ""))
         if self.mode == FlightMode.AUTO_MISSION and self.store.items:
             self._start_executor(self._resume_item())
@@ -509,7 +514,9 @@ class Commander:
         self._mission_current_changed()
 
     def _auto_disarm(self, t: float) -> None:
-        """Disarm COM_DISARM_LAND s after a commanded landing touched down (not mid-mission)."""
+        """Disarm COM_DISARM_LAND s after a commanded landing touched down (not mid-mission), and
+        COM_DISARM_PRFLT s after arming without a takeoff (PX4's pre-flight auto-disarm)."""
+        self._preflight_disarm(t)
         landing_done = self._landing and (self.mode != FlightMode.AUTO_MISSION or self.mission_complete)
         if not (self.armed and self.detector.landed and landing_done):
             self._landed_at = None
@@ -519,10 +526,25 @@ class Commander:
         elif t - self._landed_at >= self.settings.disarm_after_land_s - 1e-9:
             self._disarm("landed")
 
+    def _preflight_disarm(self, t: float) -> None:
+        """Armed on the ground and no takeoff for COM_DISARM_PRFLT s, of flight time and of wall time
+        both: in lockstep flight time may run 20x the wall (a script's arm, then start, must not be
+        disarmed in between), and a stalled simulator must not count as time on the ground."""
+        limit = self.settings.disarm_preflight_s
+        if not self.armed or self._taken_off or limit <= 0.0:
+            self._armed_since = None
+            return
+        wall = self.clock()
+        if self._armed_since is None:
+            self._armed_since = (t, wall)
+        elif t - self._armed_since[0] >= limit - 1e-9 and wall - self._armed_since[1] >= limit:
+            self._disarm(f"no takeoff in {limit:g} s")
+
     def _disarm(self, why: str) -> None:
         self.armed = False
         self._landing = False
         self._landed_at = None
+        self._armed_since = None
         self.failsafe = None
         self.statustext(mavlink.MAV_SEVERITY_INFO, "Disarmed" + (f" ({why})" if why else ""))
         self._enter(FlightMode.AUTO_LOITER, None)

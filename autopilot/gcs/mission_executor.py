@@ -53,6 +53,7 @@ class FlightSettings:
     rtl_altitude: float = 5.0        # m above home (RTL_ALT)
     land_ramp_s: float = 1.0         # s, smoothstep onto the land speed
     disarm_after_land_s: float = 1.0  # s simulated, landed → disarm (COM_DISARM_LAND)
+    disarm_preflight_s: float = 10.0  # s, armed without a takeoff → disarm; <= 0 off (COM_DISARM_PRFLT, PX4's 10)
     first_waypoint_max_m: float = 100.0  # m from home, first item with a position; <= 0 off (MIS_DIST_1WP)
     gcs_timeout_s: float = 5.0       # wall s without a GCS heartbeat (FS_GCS_TIMEOUT)
     gcs_action: int = 1              # 0 warn only, 1 hold then land, 2 land (FS_GCS_ACTION)

@@ -183,6 +183,8 @@ def build_table(controller: AbsmcController, settings: FlightSettings,
     setting("MIS_TKO_ALT", "takeoff_altitude", 0.1, 5000.0, doc="takeoff altitude above home, m")
     setting("RTL_ALT", "rtl_altitude", 0.0, 5000.0, doc="return altitude above home, m")
     setting("COM_DISARM_LAND", "disarm_after_land_s", 0.0, 60.0, doc="disarm after landing, s (simulated)")
+    setting("COM_DISARM_PRFLT", "disarm_preflight_s", -1.0, 3600.0,
+            doc="disarm when armed this long without a takeoff, s (simulated and wall); <= 0 off")
     setting("MIS_DIST_1WP", "first_waypoint_max_m", -1.0, MAX_RANGE_M,
             doc="farthest first waypoint from home, m; <= 0 off")
     setting("FS_GCS_TIMEOUT", "gcs_timeout_s", 0.5, 600.0, doc="GCS heartbeat loss time, s (wall clock)")
