@@ -100,6 +100,7 @@ def real(lo: float, hi: float, nan: bool = False) -> Check:
 
 
 def one_of(*values: float, nan: bool = False) -> Check:
+    """Exactly one of `values` (ARM_DISARM's 1.0 / 0.0, force 21196); NaN only with `nan`."""
     return lambda v: (nan and math.isnan(v)) or v in values
 
 
