@@ -6,7 +6,9 @@ by name (param_index −1) or by index; PARAM_SET → PARAM_VALUE echo. Every pa
 MAV_PARAM_TYPE_REAL32 and is stored as the float32 it was set to, so the echo has exactly
 the value the client sent (a client accepts a set only on an exact echo). A refused value
 (non-finite, out of range, not an integer where one is needed, inconsistent with another
-parameter) is answered with the old value and a STATUSTEXT saying why.
+parameter) is answered with the old value and a STATUSTEXT saying why; so is a PARAM_SET of
+another param_type, whose value would be an integer's bytes read as a float (bytewise
+encoding: INT32 1 is REAL32 1.4e-45, a value in range for most parameters).
 
 Changes take effect at once: controller gains are written into
 `AbsmcController.packed_gains` (offsets `autopilot.gains.G_*`), which the kernel reads on
@@ -26,7 +28,7 @@ from autopilot.absmc import LMA_HISTORY, N_MASS, AbsmcController
 from autopilot.gains import (CHANNELS, G_A, G_A3, G_ADAPT, G_EPS, G_FILTER_WN, G_GAMMA0, G_GAMMA_MAX,
                              G_GAMMA_MIN, G_LAMBDA, G_LMA_LAMBDA, G_LMA_LEAK, G_LMA_RATE, G_LMA_WINDOW,
                              G_THRUST_FLOOR, G_THRUST_HEADROOM, G_TILT_MAX)
-from autopilot.gcs.mission import Peer
+from autopilot.gcs.mission import MAX_RANGE_M, Peer
 from autopilot.gcs.mission_executor import FlightSettings
 
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
@@ -181,6 +183,10 @@ def build_table(controller: AbsmcController, settings: FlightSettings,
     setting("MIS_TKO_ALT", "takeoff_altitude", 0.1, 5000.0, doc="takeoff altitude above home, m")
     setting("RTL_ALT", "rtl_altitude", 0.0, 5000.0, doc="return altitude above home, m")
     setting("COM_DISARM_LAND", "disarm_after_land_s", 0.0, 60.0, doc="disarm after landing, s (simulated)")
+    setting("COM_DISARM_PRFLT", "disarm_preflight_s", -1.0, 3600.0,
+            doc="disarm when armed this long without a takeoff, s (simulated and wall); <= 0 off")
+    setting("MIS_DIST_1WP", "first_waypoint_max_m", -1.0, MAX_RANGE_M,
+            doc="farthest first waypoint from home, m; <= 0 off")
     setting("FS_GCS_TIMEOUT", "gcs_timeout_s", 0.5, 600.0, doc="GCS heartbeat loss time, s (wall clock)")
     setting("FS_GCS_ACTION", "gcs_action", 0.0, 2.0, integer=True, doc="GCS loss: 0 warn, 1 hold then land, 2 land")
     setting("FS_GCS_HOLD", "gcs_hold_s", 0.0, 3600.0, doc="GCS loss: hold this long before landing, s (wall)")
@@ -222,7 +228,8 @@ class ParamProtocol:
             if name not in self.table.index:
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Unknown parameter {name}")
                 return True
-            reason = self.table.set(name, msg.param_value)
+            reason = ("type is not REAL32" if msg.param_type != REAL32
+                      else self.table.set(name, msg.param_value))
             if reason is not None:
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, f"{name} refused: {reason}")
             value = self.table.message(self.table.index[name])
