@@ -69,6 +69,20 @@ def test_descent_and_loiter_circle_are_c2() -> None:
     assert segments.wrap_pi(end_angle - (0.4 - 2 * math.pi * 1.5)) == pytest.approx(0.0, abs=1e-9)
 
 
+@pytest.mark.parametrize("start_down, speed", [(-5.0, 0.5), (-0.3, 0.5)])
+def test_descent_to_a_known_ground_stops_at_rest_on_it(start_down: float, speed: float) -> None:
+    d = segments.Descent(segments.packed(np.array([1.0, 2.0, start_down]), yaw=0.3), speed=speed, ramp=1.0,
+                         ground_down=0.0)
+    ts = np.linspace(0.0, d.duration + 2.0, 4001)
+    ref = np.array([d.at(t) for t in ts])
+    assert ref[:, 2].max() <= 1e-12  # never below the ground
+    assert np.abs(ref[:, 5]).max() <= speed + 1e-12
+    np.testing.assert_allclose(d.at(d.duration), segments.packed(np.array([1.0, 2.0, 0.0]), yaw=0.3), atol=1e-12)
+    _check_derivatives(d, np.linspace(0.01, d.duration - 0.01, 80))
+    if start_down == -0.3:  # too short for the full speed: both ramps at a lower one
+        assert d.duration == pytest.approx(2.0) and np.abs(ref[:, 5]).max() == pytest.approx(0.3, rel=1e-3)
+
+
 def test_octo_circle_is_the_flight_core_reference_exactly() -> None:
     v = InProcessVehicle()
     v.run(0.1)
@@ -108,6 +122,17 @@ def test_octo_step_is_the_flight_core_step_up_to_float32_yaw() -> None:
     assert v.reached() == [0]
     pos = np.array(v.log_pos)
     assert np.linalg.norm(pos[k0 + int(19.9 / v.dt)] - [1.0, 1.0, -1.0]) < 5e-3  # settled, as Case 1
+    # the landing: the reference stops at the ground (0 down), the vehicle still lands and disarms
+    flying_downs = []
+    for _ in range(int(20.0 / v.dt)):
+        in_air = not v.commander.detector.landed  # before the tick: its reference is the landing's
+        v.tick()
+        if in_air:
+            flying_downs.append(v.log_ref[-1][2])
+        if not v.commander.armed:
+            break
+    assert "Landing detected" in v.texts() and "Disarmed (landed)" in v.texts()
+    assert max(flying_downs) == pytest.approx(0.0, abs=1e-12)
 
 
 def test_circle_mission_flown_in_process_meets_case_2_and_lands() -> None:

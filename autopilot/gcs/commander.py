@@ -171,7 +171,8 @@ class Commander:
         return self._ref.copy() if self._ref is not None else np.zeros(12)
 
     def context(self, state: VehicleState) -> Context:
-        return Context(state, self.detector.landed, self.settings, self.ltp, self.speeds)
+        return Context(state, self.detector.landed, self.settings, self.ltp, self.speeds,
+                       self.detector.ground_down)
 
     @property
     def landing_descent(self) -> bool:

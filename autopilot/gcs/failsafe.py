@@ -3,9 +3,11 @@
 Land detector, as PX4's multicopter one reasons: on the ground the collective thrust the
 controller asks for sinks to its floor (the reference is at or below the vehicle, which
 does not move) and the vehicle is still. Landed after LANDED_HOLD_S of simulated time with
-the collective within 0.1 m g of the controller's thrust floor and |v| < 0.1 m/s; when
-disarmed only stillness counts (no thrust at all). In the air again once the vehicle is
-TAKEOFF_HEIGHT_M above the ground height it landed at.
+|v| < 0.1 m/s and either the collective within 0.1 m g of the controller's thrust floor or
+the vehicle within GROUND_CONTACT_M of the ground height it took off from (a landing whose
+reference stops at that ground, so the thrust need not sink); when disarmed only stillness
+counts (no thrust at all). In the air again once the vehicle is TAKEOFF_HEIGHT_M above the
+ground height it landed at.
 
 Watchdogs count wall-clock time: links to the outside world run on the wall clock even in
 lockstep, where the simulation may run 20x faster than a ground station sends heartbeats
@@ -18,6 +20,7 @@ import numpy as np
 LANDED_HOLD_S = 0.5
 STILL_SPEED_M_S = 0.1
 TAKEOFF_HEIGHT_M = 0.15
+GROUND_CONTACT_M = 0.02  # this close above the known ground counts as standing on it
 LOW_THRUST_MARGIN = 0.1  # share of the weight above the thrust floor that still counts as "low"
 
 
@@ -45,8 +48,9 @@ class LandDetector:
                 return True
             return False
         low = (not armed) or collective_N <= (floor_share + LOW_THRUST_MARGIN) * weight_N
+        at_ground = self.ground_down is not None and down >= self.ground_down - GROUND_CONTACT_M
         still = float(np.linalg.norm(velocity)) < STILL_SPEED_M_S
-        if not (low and still):
+        if not ((low or at_ground) and still):
             self._low_since = None
             return False
         if self._low_since is None:

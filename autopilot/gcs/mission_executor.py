@@ -91,14 +91,16 @@ class SpeedOverrides:
 
 @dataclass
 class Context:
-    """What phases may look at: the latest state, landed flag, the parameters, geometry, and
-    DO_CHANGE_SPEED's overrides; `settings` is what to fly by (the two combined)."""
+    """What phases may look at: the latest state, landed flag, the parameters, geometry,
+    DO_CHANGE_SPEED's overrides and the ground's down (where the vehicle last stood; None
+    before it has); `settings` is what to fly by (the two combined)."""
 
     state: VehicleState
     landed: bool
     parameters: FlightSettings
     ltp: LocalTangentPlane
     speeds: SpeedOverrides = dataclasses.field(default_factory=SpeedOverrides)
+    ground_down: float | None = None
 
     @property
     def settings(self) -> FlightSettings:
@@ -238,7 +240,8 @@ class HoldForever(Wait):
 
 
 class Descend(Phase):
-    """Land: straight down at the land speed until the land detector says landed."""
+    """Land: straight down at the land speed, to rest at the ground when its height is known, until
+    the land detector says landed."""
 
     descending = True
 
@@ -246,7 +249,8 @@ class Descend(Phase):
         self.reached = reached
 
     def build(self, ref: np.ndarray, ctx: Context) -> segments.Descent:
-        return segments.Descent(rest_at(ref), ctx.settings.land_speed, ctx.settings.land_ramp_s)
+        return segments.Descent(rest_at(ref), ctx.settings.land_speed, ctx.settings.land_ramp_s,
+                                ctx.ground_down)
 
     def finished(self, t: float, ctx: Context) -> bool:
         return ctx.landed

@@ -103,28 +103,43 @@ class Descent:
     """Straight down from rest at `start` at `speed` m/s, reached through a smoothstep ramp of `ramp` s.
 
     v_z(t) = v S(t/T_r) with S the quintic smoothstep, so z(t) = z0 + v T_r I(t/T_r) with
-    I(τ) = 2.5τ⁴ − 3τ⁵ + τ⁶ during the ramp (I(1) = 1/2), then constant speed. No end: the
-    land detector ends it.
+    I(τ) = 2.5τ⁴ − 3τ⁵ + τ⁶ during the ramp (I(1) = 1/2), then constant speed. With no
+    `ground_down` it has no end: the land detector ends it. With the ground's down known it
+    brakes through the mirrored ramp to rest exactly at the ground and stays there, so the
+    reference never goes below the ground (a distance shorter than one ramp up and down
+    lowers the speed so both fit).
     """
 
-    duration = math.inf
-
-    def __init__(self, start: np.ndarray, speed: float, ramp: float) -> None:
+    def __init__(self, start: np.ndarray, speed: float, ramp: float, ground_down: float | None = None) -> None:
         self.p0 = np.array(start[0:3], dtype=float)
         self.yaw = float(start[9])
         self.speed = float(speed)
         self.ramp = float(ramp)
+        self.drop = self.duration = math.inf
+        if ground_down is not None:
+            self.drop = max(float(ground_down) - self.p0[2], 0.0)
+            self.speed = min(self.speed, self.drop / self.ramp)  # the two ramps together cover v T_r
+            cruise = (self.drop - self.speed * self.ramp) / self.speed if self.speed > 0.0 else 0.0
+            self.duration = 2.0 * self.ramp + cruise
 
-    def at(self, t: float) -> np.ndarray:
+    def _down(self, t: float) -> tuple[float, float, float]:
+        """Distance descended, its rate and acceleration at t (no ground)."""
         v, T = self.speed, self.ramp
         t = max(t, 0.0)
         if t < T:
             u = t / T
-            z = v * T * (2.5 * u ** 4 - 3.0 * u ** 5 + u ** 6)
-            vz = v * (10.0 * u ** 3 - 15.0 * u ** 4 + 6.0 * u ** 5)
-            az = v / T * (30.0 * u ** 2 - 60.0 * u ** 3 + 30.0 * u ** 4)
+            return (v * T * (2.5 * u ** 4 - 3.0 * u ** 5 + u ** 6), v * (10.0 * u ** 3 - 15.0 * u ** 4 + 6.0 * u ** 5),
+                    v / T * (30.0 * u ** 2 - 60.0 * u ** 3 + 30.0 * u ** 4))
+        return v * (T / 2.0 + (t - T)), v, 0.0
+
+    def at(self, t: float) -> np.ndarray:
+        if t >= self.duration:
+            z, vz, az = self.drop, 0.0, 0.0
+        elif t > self.duration - self.ramp:  # braking mirrors the ramp up
+            z, vz, az = self._down(self.duration - t)
+            z, az = self.drop - z, -az
         else:
-            z, vz, az = v * (T / 2.0 + (t - T)), v, 0.0
+            z, vz, az = self._down(t)
         return packed(self.p0 + np.array([0.0, 0.0, z]), np.array([0.0, 0.0, vz]),
                       np.array([0.0, 0.0, az]), yaw=self.yaw)
 
