@@ -696,7 +696,7 @@ def cmd_watch(args: argparse.Namespace) -> int:
 def cmd_record(args: argparse.Namespace) -> int:
     from autopilot.timeseries import read_csv, write_csv
     from gcs_tools.runs.figures import make_figures
-    from gcs_tools.runs.metrics import compute_metrics, write_metrics
+    from gcs_tools.runs.metrics import compute_metrics, describe_phases, write_metrics
     try:
         airframe = load_airframe(args.airframe)
     except AirframeError as exc:
@@ -746,8 +746,9 @@ def cmd_record(args: argparse.Namespace) -> int:
         artefacts += make_figures(csv_path, case, out, thrust_max_N=airframe.thrust_max_N)
     rms = metrics["rms_position_error_m"]
     print(f"{st.rows} rows ({st.incomplete_rows} incomplete left out), case {case}, RMS position error from "
-          f"{metrics['settle_window_start_s']:g} s: {'n/a' if rms is None else f'{rms:.3e} m'}, "
+          f"{metrics['settle_window_start_s']:g} s into the mission: {'n/a' if rms is None else f'{rms:.3e} m'}, "
           f"max |yaw error| {metrics['max_yaw_error_rad']:.3e} rad")
+    print(describe_phases(metrics))
     print("wrote " + ", ".join(str(p) for p in artefacts))
     return 0
 

@@ -213,3 +213,64 @@ def test_too_short_series_is_an_error() -> None:
     c = {k: v[:1] for k, v in base_columns().items()}
     with pytest.raises(ValueError, match="two samples"):
         metrics(c)
+
+
+def _step_flight_with_landing() -> dict[str, np.ndarray]:
+    """A perfect flight as `record --until-landed` sees it: 1 s ground idle, OCTO_STEP to 1 m at t = 1 s,
+    held 20 s, NAV_LAND's descent to rest at the ground, touchdown, 1 s of ground idle (the reference
+    GROUND_PUSH_M below the vehicle) until disarm, and `landed` from a 1 Hz stream, late."""
+    from autopilot.gcs.segments import Descent, packed
+    c = base_columns(27.0)
+    t = c["t"]
+    descent = Descent(packed(np.array([1.0, 1.0, -1.0])), speed=0.5, ramp=1.0, ground_down=0.0)
+    land_t0, touchdown = 21.0, 21.0 + descent.duration + 0.5
+    step = (t >= 1.0) & (t < land_t0)
+    landing = (t >= land_t0) & (t < touchdown)
+    for ch in ("x", "y"):
+        c[f"{ch}_ref"] = np.where(step | landing, 1.0, 0.0)
+    c["z_ref"] = np.where(step, -1.0, 0.5)  # ground idle before and after
+    c["z_ref"][landing] = [descent.at(tk - land_t0)[2] for tk in t[landing]]
+    for ch in ("x", "y", "z"):
+        c[ch] = np.where(step | landing, c[f"{ch}_ref"], 0.0)
+    c["x"][t >= touchdown], c["y"][t >= touchdown] = 1.0, 1.0
+    c["landed"] = np.where((t < 1.5) | (t >= touchdown + 1.4), 1.0, 0.0)
+    return c
+
+
+def test_a_perfect_step_flight_with_its_landing_and_ground_idle_is_perfect() -> None:
+    m = metrics(_step_flight_with_landing())
+    assert m["rms_position_error_m"] == 0.0
+    assert m["z_settling_time_s"] == 0.0 and m["z_steady_state_error"] == 0.0
+    ph = m["phases"]
+    assert ph["takeoff"]["start_s"] is None and ph["takeoff"]["duration_s"] == 0.0
+    assert ph["mission"]["start_s"] == pytest.approx(1.0) and ph["mission"]["end_s"] == pytest.approx(21.0, abs=2 * DT)
+    assert ph["landing"]["start_s"] == pytest.approx(21.0, abs=2 * DT)
+    assert ph["landing"]["end_s"] == pytest.approx(24.5, abs=2 * DT)  # touchdown: the reference leaves the ground
+    assert ph["landing"]["min_reference_height_m"] == pytest.approx(0.0, abs=1e-12)
+    assert ph["landing"]["rms_position_error_m"] == 0.0
+    assert m["rms_window_s"] == pytest.approx([11.0, 21.0 - DT], abs=2 * DT)
+
+
+def test_a_smooth_climb_is_the_takeoff_and_the_settle_window_counts_from_the_mission() -> None:
+    from autopilot.gcs.segments import Quintic, packed
+    c = base_columns(20.0)
+    t = c["t"]
+    climb = Quintic(packed(np.zeros(3)), np.array([0.0, 0.0, -2.5]), 0.0, 4.0)
+    c["z_ref"] = np.array([climb.at(tk)[2] for tk in t])
+    c["z"] = c["z_ref"].copy()
+    c["x"][t >= 4.0] = 1e-3  # a 1 mm error in the mission only
+    m = metrics(c, settle_window_start_s=5.0)
+    assert m["phases"]["takeoff"]["start_s"] == 0.0
+    assert m["phases"]["takeoff"]["end_s"] == pytest.approx(4.0, abs=2 * DT)
+    assert m["phases"]["takeoff"]["rms_position_error_m"] == 0.0
+    assert m["phases"]["landing"]["start_s"] is None  # the run ends in the air
+    assert m["phases"]["mission"]["end_s"] == pytest.approx(20.0)
+    assert m["rms_window_s"][0] == pytest.approx(9.0, abs=2 * DT)
+    assert m["rms_position_error_m"] == pytest.approx(1e-3)
+
+
+def test_the_phase_line_names_each_phase_and_the_landing_floor() -> None:
+    from gcs_tools.runs.metrics import describe_phases
+    line = describe_phases(metrics(_step_flight_with_landing()))
+    assert line.startswith("phases: takeoff -;  mission 1.00-21.00 s RMS 0.000e+00 m;  landing 21.00-24.50 s")
+    assert line.endswith("lowest reference 0.000 m above the ground")

@@ -3,6 +3,30 @@
 They turn the paper's figures into numbers, so that a change that makes the vehicle fly
 worse shows up in metrics.json. Definitions (t is the `t` column; one row per control step):
 
+Phases, from the reference itself (so they need no mission file and hold for every runner).
+The ground is the vehicle's lowest altitude in the run. A row with the vehicle on the ground
+(within GROUND_TOLERANCE_M) and the reference more than GROUND_TOLERANCE_M below it is not
+tracked: it is the autopilot's ground idle (autopilot.gcs.commander.GROUND_PUSH_M below the vehicle, holding it down
+before take-off and between touchdown and disarm). The flight runs from the first row whose reference is not below the ground to
+touchdown: the first later row, once the vehicle has been TAKEOFF_HEIGHT_M above the ground,
+that has the reference below the ground again or the ``landed`` column back at 1 after it
+said 0 (the end of the run if neither comes). Within the flight:
+
+- ``takeoff``: when the flight's reference starts at the ground (within GROUND_TOLERANCE_M),
+  from there until the altitude reference stops rising from one sample to the next (a
+  smooth climb; none when the reference jumps into the air, as the paper's step does).
+- ``landing``: the final descent: from the last sample where the altitude reference starts
+  falling, through its fall and its rest at the ground, to touchdown; only when the flight
+  ends with a touchdown.
+- ``mission``: between the two. Every metric below but ``n_samples``, ``sim_seconds`` and
+  ``real_time_factor`` (the whole run) uses the mission phase only, so neither the climb
+  nor the landing nor the ground counts as tracking error.
+
+``phases`` in metrics.json gives each phase's ``start_s``, ``end_s`` and ``duration_s``
+(null and 0 when it is absent), ``rms_position_error_m`` and ``max_position_error_m`` over
+it, and ``min_reference_height_m``: the lowest altitude reference above the ground (never
+negative when the landing reference stops at the ground).
+
 Channels. x, y (m), z and yaw (rad). The z channel is altitude, value = -z against
 ref = -z_ref, so a climb is a positive step. Yaw differences are wrapped to [-pi, pi].
 Each channel is one of three kinds, decided from its reference:
@@ -29,9 +53,10 @@ for a step and |value - ref(t)| otherwise.
 - ``steady_state_error``: |mean(ref - value)| over the last second (the whole run if shorter).
 - ``final_abs_error``: |ref - value| at the last sample.
 
-Whole run. ``rms_position_error_m``: RMS of the 3-D position error |p_ref - p| over
-t >= ``settle_window_start_s`` (default DEFAULT_SETTLE_WINDOW_S[case]: 10 s for step,
-15 s for circle; null if the run ends before it). ``max_yaw_error_rad``: max |wrap(yaw_ref -
+Whole run. ``rms_position_error_m``: RMS of the 3-D position error |p_ref - p| over the
+mission phase from ``settle_window_start_s`` after its start (default
+DEFAULT_SETTLE_WINDOW_S[case]: 10 s for step, 15 s for circle; null if the phase ends
+before it); ``rms_window_s`` is that window [start, end] in t. ``max_yaw_error_rad``: max |wrap(yaw_ref -
 yaw)|. ``thrust_min_N`` / ``thrust_max_N``: the extreme commanded thrusts over T1..T8
 (the rotor limits are ``thrust_limit_min_N`` / ``thrust_limit_max_N``).
 ``saturated_fraction``: fraction of control steps where any commanded T_i is within
@@ -58,6 +83,9 @@ MIN_SCALE = 0.05  # m or rad: smallest scale, so the tightest band is 1e-3 absol
 STEADY_STATE_WINDOW_S = 1.0
 SATURATION_TOLERANCE = 1e-6  # times the rotor's thrust limit
 DEFAULT_SETTLE_WINDOW_S: dict[str, float] = {"step": 10.0, "circle": 15.0}
+GROUND_TOLERANCE_M = 0.05  # a reference this far below the ground is ground idle, not a target
+TAKEOFF_HEIGHT_M = 0.15  # above the ground: the vehicle has flown (as the land detector's)
+PHASES = ("takeoff", "mission", "landing")
 CHANNELS = ("x", "y", "z", "yaw")
 METRIC_NAMES = ("settling_time_s", "overshoot_pct", "steady_state_error", "final_abs_error")
 THRUST_COLUMNS = tuple(f"T{i}" for i in range(1, 9))
@@ -129,6 +157,69 @@ def channel_metrics(t: np.ndarray, value: np.ndarray, ref: np.ndarray, *, angula
     }
 
 
+def ground_altitude(columns: Mapping[str, np.ndarray]) -> float:
+    """The ground's altitude: the vehicle's lowest in the run (it cannot go below the ground)."""
+    return float(np.nanmin(-np.asarray(columns["z"], float)))
+
+
+def _climb_end(a: np.ndarray, k: int, stop: int, ground: float) -> int:
+    """Where a takeoff from index k ends: past the samples at the ground, the first one (up to stop)
+    after which the altitude reference a stops rising; k itself when it does not start at the ground."""
+    if a[k] > ground + GROUND_TOLERANCE_M:
+        return k
+    j = k
+    while j + 1 < stop and a[j + 1] <= ground + GROUND_TOLERANCE_M and not a[j + 1] > a[j]:
+        j += 1
+    while j + 1 < stop and a[j + 1] > a[j]:
+        j += 1
+    return j if j > k and a[j] > ground + GROUND_TOLERANCE_M else k
+
+
+def flight_phases(columns: Mapping[str, np.ndarray]) -> dict[str, tuple[int, int] | None]:
+    """Index ranges [start, end) of the flight and of its phases (rules in the module docstring)."""
+    alt, alt_ref = -np.asarray(columns["z"], float), -np.asarray(columns["z_ref"], float)
+    n = alt.size
+    ground = ground_altitude(columns)
+    idle = (alt_ref < ground - GROUND_TOLERANCE_M) & (alt <= ground + GROUND_TOLERANCE_M)
+    landed = np.asarray(columns["landed"], float) == 1.0 if "landed" in columns else np.zeros(n, bool)
+    start = int(np.argmax(~idle)) if (~idle).any() else n
+    flown = np.flatnonzero(alt[start:] > ground + TAKEOFF_HEIGHT_M)
+    end = n
+    if flown.size:
+        k_air = start + int(flown[0])
+        reported_in_air = np.logical_or.accumulate(~landed[k_air:])  # `landed` comes late, at 1 Hz
+        down = np.flatnonzero(idle[k_air:] | (landed[k_air:] & reported_in_air))
+        end = k_air + int(down[0]) if down.size else n
+    k_climb = _climb_end(alt_ref, start, end, ground) if start < end else start
+    takeoff = (start, k_climb) if k_climb > start else None
+    landing = None
+    if end < n:  # touchdown: walk back over the rest at the ground, then over the fall
+        k = end - 1
+        while k > k_climb and alt_ref[k - 1] == alt_ref[k]:
+            k -= 1
+        fall_end = k
+        while k > k_climb and alt_ref[k - 1] > alt_ref[k]:
+            k -= 1
+        if k < fall_end:
+            landing = (k, end)
+    mission_end = landing[0] if landing else end
+    return {"flight": (start, end), "takeoff": takeoff,
+            "mission": (k_climb, mission_end) if mission_end > k_climb else None, "landing": landing}
+
+
+def _phase_summary(t: np.ndarray, err: np.ndarray, height_ref: np.ndarray, span: tuple[int, int] | None
+                   ) -> dict[str, Any]:
+    if span is None:
+        return {"start_s": None, "end_s": None, "duration_s": 0.0, "rms_position_error_m": None,
+                "max_position_error_m": None, "min_reference_height_m": None}
+    a, b = span
+    end_t = float(t[b]) if b < t.size else float(t[-1])
+    return {"start_s": float(t[a]), "end_s": end_t, "duration_s": end_t - float(t[a]),
+            "rms_position_error_m": math.sqrt(float(np.mean(err[a:b] ** 2))),
+            "max_position_error_m": float(np.max(err[a:b])),
+            "min_reference_height_m": float(np.min(height_ref[a:b]))}
+
+
 def compute_metrics(columns: Mapping[str, np.ndarray], *, case: str, profile: str, wall_seconds: float,
                     thrust_min_N: float, thrust_max_N: float,
                     settle_window_start_s: float | None = None) -> dict[str, Any]:
@@ -145,41 +236,53 @@ def compute_metrics(columns: Mapping[str, np.ndarray], *, case: str, profile: st
         settle_window_start_s = DEFAULT_SETTLE_WINDOW_S[case]
     dt = float(np.median(np.diff(t)))
     sim_seconds = float(t[-1] - t[0])
-
-    channels = {}
-    for ch in CHANNELS:
-        value, ref = _channel_signals(columns, ch)
-        channels[ch] = channel_metrics(t, value, ref, angular=(ch == "yaw"))
-
+    spans = flight_phases(columns)
+    if spans["mission"] is None:
+        raise ValueError("no mission phase to compute metrics on: the reference is never tracked in the air")
+    m0, m1 = spans["mission"]
+    if m1 - m0 < 2:
+        raise ValueError(f"need at least two samples in the mission phase to compute metrics, got {m1 - m0}")
     pos = np.column_stack([columns[c] for c in ("x", "y", "z")]).astype(float)
     pos_ref = np.column_stack([columns[c] for c in ("x_ref", "y_ref", "z_ref")]).astype(float)
-    window = t >= settle_window_start_s
-    err2 = np.sum((pos_ref - pos) ** 2, axis=1)
-    rms = math.sqrt(float(np.mean(err2[window]))) if window.any() else None
-    yaw_err = np.abs(wrap_angle(np.asarray(columns["yaw_ref"], float) - np.asarray(columns["yaw"], float)))
+    err = np.sqrt(np.sum((pos_ref - pos) ** 2, axis=1))
+    height_ref = -pos_ref[:, 2] - ground_altitude(columns)
+    phases = {name: _phase_summary(t, err, height_ref, spans[name]) for name in PHASES}
 
-    thrusts = np.column_stack([columns[c] for c in THRUST_COLUMNS]).astype(float)
+    c = {name: np.asarray(v, float)[m0:m1] for name, v in columns.items()}  # the mission phase
+    t = c["t"]
+    channels = {}
+    for ch in CHANNELS:
+        value, ref = _channel_signals(c, ch)
+        channels[ch] = channel_metrics(t, value, ref, angular=(ch == "yaw"))
+
+    window = t >= t[0] + settle_window_start_s
+    rms = math.sqrt(float(np.mean(err[m0:m1][window] ** 2))) if window.any() else None
+    rms_window = [float(t[window][0]), float(t[-1])] if window.any() else None
+    yaw_err = np.abs(wrap_angle(c["yaw_ref"] - c["yaw"]))
+
+    thrusts = np.column_stack([c[name] for name in THRUST_COLUMNS])
     sat_tol = SATURATION_TOLERANCE * thrust_max_N
     saturated = np.any((thrusts <= thrust_min_N + sat_tol) | (thrusts >= thrust_max_N - sat_tol), axis=1)
     half = t >= t[0] + 0.5 * (t[-1] - t[0])
     chatter = float(np.mean(np.abs(np.diff(thrusts[half], axis=0)))) if half.sum() >= 2 else None
 
-    roll = np.asarray(columns["roll"], float)
-    pitch = np.asarray(columns["pitch"], float)
+    roll, pitch = c["roll"], c["pitch"]
     tilt = np.degrees(np.arccos(np.clip(np.cos(roll) * np.cos(pitch), -1.0, 1.0)))
 
     metrics: dict[str, Any] = {
         "case": case,
         "profile": profile,
-        "n_samples": int(t.size),
+        "n_samples": len(columns["t"]),
         "control_period_s": dt,
         "sim_seconds": sim_seconds,
         "wall_seconds": float(wall_seconds),
         "real_time_factor": sim_seconds / wall_seconds if wall_seconds > 0 else None,
         "settle_window_start_s": float(settle_window_start_s),
+        "rms_window_s": rms_window,
         "rms_position_error_m": rms,
         "max_yaw_error_rad": float(np.max(yaw_err)),
         "channels": channels,
+        "phases": phases,
     }
     for ch in CHANNELS:
         for name in METRIC_NAMES:
@@ -196,6 +299,21 @@ def compute_metrics(columns: Mapping[str, np.ndarray], *, case: str, profile: st
         "final_abs_pitch_rad": abs(float(pitch[-1])),
     })
     return metrics
+
+
+def describe_phases(metrics: Mapping[str, Any]) -> str:
+    """One line: each phase's span and RMS position error, and the landing's lowest reference."""
+    parts = []
+    for name in PHASES:
+        ph = metrics["phases"][name]
+        if ph["start_s"] is None:
+            parts.append(f"{name} -")
+            continue
+        text = f"{name} {ph['start_s']:.2f}-{ph['end_s']:.2f} s RMS {ph['rms_position_error_m']:.3e} m"
+        if name == "landing":
+            text += f", lowest reference {ph['min_reference_height_m']:.3f} m above the ground"
+        parts.append(text)
+    return "phases: " + ";  ".join(parts)
 
 
 def _json_safe(obj: Any) -> Any:
