@@ -585,6 +585,12 @@ def cmd_bridge(args: argparse.Namespace) -> int:
     return 0
 
 
+def tracking(status: dict[str, Any]) -> bool:
+    """Is the vehicle tracking its reference (armed and off the ground)? On the ground the reference
+    is ground idle, below the vehicle on purpose, and its distance is no error."""
+    return bool(status.get("armed")) and status.get("landed_state") in schema.IN_AIR_LANDED_STATES
+
+
 class WatchConsole:
     """Latest telemetry per vehicle and the rate of each topic, rendered as one line per vehicle."""
 
@@ -632,7 +638,7 @@ class WatchConsole:
                 parts.append(f"item {(m.get('seq') or 0) + 1}/{m['total']} {m.get('state', '')}")
             if pos:
                 parts.append(f"N {pos['x']:7.3f} E {pos['y']:7.3f} alt {-pos['z']:6.3f} m")
-                if ref and None not in (ref.get("x"), ref.get("y"), ref.get("z")):
+                if tracking(st) and ref and None not in (ref.get("x"), ref.get("y"), ref.get("z")):
                     err = math.dist((pos["x"], pos["y"], pos["z"]), (ref["x"], ref["y"], ref["z"]))
                     parts.append(f"|e| {err * 1000:8.2f} mm")
             link = st.get("link") or {}
@@ -729,7 +735,9 @@ def cmd_record(args: argparse.Namespace) -> int:
     try:
         columns = recorder.columns()
     except ValueError as exc:
-        raise Failed(str(exc)) from None
+        hint = "" if recorder.stats.samples else (f" on {key} (is a bridge publishing there: octo-sim up or "
+                                                  "octo-gcs bridge; --zenoh-connect and --sysid right?)")
+        raise Failed(f"{exc}{hint}") from None
     case = guess_case(columns) if args.case == "auto" else args.case
     csv_path = write_csv(out / "timeseries.csv", columns)
     metrics = compute_metrics(read_csv(csv_path), case=case, profile=args.profile,

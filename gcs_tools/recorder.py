@@ -127,7 +127,7 @@ class Recorder:
 
     def _status(self, payload: dict[str, Any]) -> None:
         landed = payload.get("landed_state")
-        if landed in (2, 3, 4):
+        if landed in schema.IN_AIR_LANDED_STATES:
             self._in_air_seen = True
         elif landed == 1 and self._in_air_seen and self.until_landed:
             self.done.set()
@@ -155,6 +155,10 @@ class Recorder:
             wall = dict(self._wall)
             landed = sorted(self._landed)
             origin = self.origin_ms
+        if not self.stats.samples:
+            raise ValueError("nothing received: not one telemetry sample of any topic")
+        if self.time_origin == "reference" and origin is None and not self.stats.samples.get("reference"):
+            raise ValueError(f"no reference received, so no time origin (samples per topic: {self.stats.samples})")
         if self.time_origin == "reference" and origin is None:
             raise ValueError("the reference never changed during the recording: start recording before "
                              f"the mission starts, or use the time origin 'first' (samples per topic: "

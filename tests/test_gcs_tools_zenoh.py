@@ -392,8 +392,8 @@ def test_recorder_joins_ticks_and_sets_the_time_origin_at_the_reference_change()
             first.add(p)
             none.add(p)
     assert first.columns()["t"][0] == 0.0 and list(none.columns()["t"]) == pytest.approx([1.0, 1.02, 1.04, 1.06, 1.08, 1.1])
-    with pytest.raises(ValueError, match="the reference never changed"):
-        Recorder().add(_payloads(1000, 0.0)[0]) or Recorder().columns()
+    with pytest.raises(ValueError, match="nothing received"):
+        Recorder().columns()
 
 
 def test_recorder_stops_at_duration_or_when_landed_again() -> None:
@@ -545,7 +545,29 @@ def test_octo_gcs_record_and_plot(net: Net, bridged: Bridged, tmp_path: Path, ca
 
 def test_octo_gcs_record_without_data_fails_cleanly(net: Net, tmp_path: Path, capsys) -> None:
     assert gcs_cli.main(["record", "--out", str(tmp_path / "r"), "--timeout", "0.5", *_zenoh_args(net)]) == 1
-    assert "the reference never changed" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "nothing received" in err and "octo/*/**" in err and "the reference never changed" not in err
+
+
+def test_recorder_tells_no_reference_from_a_reference_that_never_changed() -> None:
+    base = {"sysid": 1, "t_sim_s": 1.0, "t_wall_s": 0.0}
+    rec = Recorder(1)
+    rec.add({**base, "topic": "attitude", "roll": 0, "pitch": 0, "yaw": 0, "p": 0, "q": 0, "r": 0})
+    with pytest.raises(ValueError, match="no reference received"):
+        rec.columns()
+    rec.add({**base, "topic": "reference", "x": 0, "y": 0, "z": 0, "yaw": 0})
+    with pytest.raises(ValueError, match="the reference never changed"):
+        rec.columns()
+
+
+@pytest.mark.parametrize("armed, landed_state, shown", [(True, 2, True), (True, 3, True), (True, 4, True),
+                                                         (True, 1, False), (False, 1, False), (False, 2, False)])
+def test_watch_shows_the_error_only_while_tracking(armed: bool, landed_state: int, shown: bool) -> None:
+    console = gcs_cli.WatchConsole()
+    console.latest[1] = {"status": {"armed": armed, "landed_state": landed_state, "landed": "x", "mode": "AUTO.LAND"},
+                         "position": {"x": 1.0, "y": 1.0, "z": 0.0}, "reference": {"x": 1.0, "y": 1.0, "z": 0.5}}
+    (line,) = console.lines()
+    assert ("|e|   500.00 mm" in line) == shown and "alt" in line
 
 
 def test_octo_gcs_fly_bridge_publishes_while_flying(net: Net, capsys) -> None:
