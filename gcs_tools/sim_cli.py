@@ -27,7 +27,7 @@ from autopilot.gcs.link import MAX_INSTANCE
 from autopilot.gains import PRESETS
 from autopilot.timeseries import read_csv, write_csv
 from gcs_tools.runs.figures import make_figures
-from gcs_tools.runs.metrics import CHANNELS, compute_metrics, describe_phases, write_metrics
+from gcs_tools.runs.metrics import CHANNELS, compute_metrics, write_metrics
 
 PROG = "octo-sim"
 CASES = ("step", "circle")
@@ -348,9 +348,8 @@ def summary(metrics: dict[str, Any]) -> str:
     lines += [
         "peak: a step's overshoot; for tracking and regulation the largest error, as % of the "
         "channel's scale (metrics.json: overshoot_pct)",
-        f"RMS position error from {metrics['settle_window_start_s']:g} s into the mission: "
-        f"{_fmt(rms, '.3e', 'n/a (it ends before)')} m;  max |yaw error| {_fmt(metrics['max_yaw_error_rad'], '.3e', '-')} rad",
-        describe_phases(metrics),
+        f"RMS position error from {metrics['settle_window_start_s']:g} s: "
+        f"{_fmt(rms, '.3e', 'n/a (run ends before)')} m;  max |yaw error| {_fmt(metrics['max_yaw_error_rad'], '.3e', '-')} rad",
         f"thrust range [{metrics['thrust_min_N']:.3f}, {metrics['thrust_max_N']:.3f}] N "
         f"(limits [{metrics['thrust_limit_min_N']:.3f}, {metrics['thrust_limit_max_N']:.3f}]);  "
         f"saturated {100 * metrics['saturated_fraction']:.2f} % of steps;  "
