@@ -30,7 +30,7 @@ from autopilot.airframe import AirframeError, load_airframe
 from autopilot.geodesy import DEFAULT_HOME, Home, parse_home
 from gcs_tools import missions as ms
 from gcs_tools import telemetry_schema as schema
-from gcs_tools.recorder import Recorder, guess_case
+from gcs_tools.recorder import TLOG_NAME, Recorder, TlogWriter, guess_case
 from gcs_tools.vehicle import (DEFAULT_CONNECT, SCRIPT_SYSTEM_ID, LinkError, ProgressEvent, Vehicle, VehicleError,
                                VehicleTimeout, open_mavlink, with_instance)
 from gcs_tools.zenoh_bridge import TelemetryBridge, open_session, request_streams, run_bridge, zenoh_config
@@ -243,9 +243,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=_positive, metavar="S", default=3.0,
                    help="with --once: wait S seconds for answers (default: %(default)g)")
 
-    p = sub.add_parser("record", parents=[zen], help="record zenoh telemetry as timeseries.csv + metrics.json",
+    p = sub.add_parser("record", parents=[zen],
+                       help="record zenoh telemetry as timeseries.csv + metrics.json + flight.tlog",
                        description="Record one vehicle's zenoh telemetry into DIR/timeseries.csv (the flight-core "
-                                   "format, reference and state) and DIR/metrics.json; stops at --duration, "
+                                   "format, reference and state) and DIR/metrics.json, and its raw MAVLink into "
+                                   "DIR/flight.tlog (QGroundControl's telemetry log format); stops at --duration, "
                                    "--until-landed, --timeout or Ctrl-C, and writes what it has.")
     p.add_argument("--out", metavar="DIR", required=True, help="output directory (required)")
     p.add_argument("--sysid", type=_sysid, metavar="ID", default=None,
@@ -718,7 +720,10 @@ def cmd_record(args: argparse.Namespace) -> int:
     stop = recorder.done
     _stop_on_sigterm(stop)
     key = f"{schema.KEY_ROOT}/{'*' if args.sysid is None else args.sysid}/**"
-    sub = session.declare_subscriber(key, recorder.subscriber_callback(_log))
+    tlog = TlogWriter(out / TLOG_NAME, recorder)
+    subs = [session.declare_subscriber(key, recorder.subscriber_callback(_log)),
+            session.declare_subscriber(schema.raw_key("*" if args.sysid is None else args.sysid),
+                                       tlog.subscriber_callback())]
     _log(f"recording {key} -> {out}")
     end = math.inf if args.timeout is None else time.monotonic() + args.timeout
     try:
@@ -730,8 +735,10 @@ def cmd_record(args: argparse.Namespace) -> int:
         _log("interrupted: writing what was recorded")
     finally:
         time.sleep(RECORD_LINGER_S)  # samples already on their way complete the last rows
-        sub.undeclare()
+        for sub in subs:
+            sub.undeclare()
         session.close()
+        tlog_path = tlog.close()
     try:
         columns = recorder.columns()
     except ValueError as exc:
@@ -750,6 +757,8 @@ def cmd_record(args: argparse.Namespace) -> int:
                          "samples": st.samples}
     metrics["airframe"] = {"name": airframe.name, "source": airframe.source}
     artefacts = [csv_path, write_metrics(out / "metrics.json", metrics)]
+    if tlog_path is not None:
+        artefacts.append(f"{tlog_path} ({tlog.messages} MAVLink messages)")
     if args.figures:
         artefacts += make_figures(csv_path, case, out, thrust_max_N=airframe.thrust_max_N)
     rms = metrics["rms_position_error_m"]

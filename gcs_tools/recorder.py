@@ -15,6 +15,10 @@ out and counted. Column by column (autopilot.timeseries has the contract):
   (actuator[0..7]), s_*, gamma_*, T_cmd, tau_roll, tau_pitch, tau_yaw; and landed (1 on
   the ground, from extended_state, held between its samples).
 
+Beside it, `TlogWriter` keeps the vehicle's raw MAVLink (the bridge's `octo-mavlink/<sysid>`
+records) as flight.tlog, the telemetry log QGroundControl and MAVProxy write, which
+pymavlink's mavutil, mavlogdump.py and MAVExplorer open.
+
 Time origin: ``reference`` (default) puts t = 0 at the first sample whose reference differs
 from the first one recorded (the mission's first item taking over, to within one stream
 period) and drops what came before, as the flight core's runs start at the trajectory's
@@ -26,6 +30,7 @@ import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -37,6 +42,7 @@ REQUIRED_TOPICS = ("position", "attitude", "reference", "actuators")
 TIME_ORIGINS = ("reference", "first", "none")
 CHANNELS = schema.CONTROLLER_CHANNELS
 REFERENCE_TOLERANCE = 1e-9
+TLOG_NAME = "flight.tlog"
 MOVING_REFERENCE_M_S = 0.01  # guess_case: the paper's circle moves x at up to 0.157 m/s
 
 
@@ -223,6 +229,39 @@ class Recorder:
                 return
             self.add(payload)
         return callback
+
+
+class TlogWriter:
+    """Appends one vehicle's raw MAVLink records (schema.raw_key) to a .tlog file, in arrival order."""
+
+    def __init__(self, path: str | Path, recorder: Recorder) -> None:
+        self.path = Path(path)
+        self.recorder = recorder  # whose vehicle: the one it records (any until it has heard one)
+        self.messages = 0
+        self._file = self.path.open("wb")
+        self._lock = threading.Lock()
+
+    def subscriber_callback(self) -> Callable[[Any], None]:
+        """A zenoh subscriber callback for `octo-mavlink/<sysid>` samples."""
+        def callback(sample: Any) -> None:
+            sysid = str(sample.key_expr).rsplit("/", 1)[-1]
+            if self.recorder.sysid is not None and sysid != str(self.recorder.sysid):
+                return
+            data = sample.payload.to_bytes()
+            with self._lock:
+                if not self._file.closed:
+                    self._file.write(data)
+                    self.messages += 1
+        return callback
+
+    def close(self) -> Path | None:
+        """Close the log; returns its path, or None (and no file) when nothing came."""
+        with self._lock:
+            self._file.close()
+        if self.messages == 0:
+            self.path.unlink(missing_ok=True)
+            return None
+        return self.path
 
 
 def guess_case(columns: dict[str, np.ndarray]) -> str:

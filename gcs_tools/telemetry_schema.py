@@ -10,16 +10,22 @@ Keys (sysid = the vehicle's MAVLink system id):
     octo/<sysid>/status              armed, mode, landed, mission progress, link health
     octo/<sysid>/mission             mission progress (MISSION_CURRENT, MISSION_ITEM_REACHED)
     octo/<sysid>/alive               liveliness token while the vehicle's heartbeats arrive
+    octo-mavlink/<sysid>             every MAVLink message of the vehicle, raw, as a .tlog record
 
-Every payload is a JSON object (encoding application/json) with the envelope
+Every payload but the raw MAVLink's is a JSON object (encoding application/json) with the envelope
 `schema`, `sysid`, `topic`, `t_sim_s` (the autopilot's simulated time of the sample; for
 messages without a time stamp, the latest one seen from that vehicle) and `t_wall_s` (Unix
 time when the bridge received the message, for latency measurement). NaN is sent as null.
+The raw stream has its own root, so `octo/<sysid>/**` stays JSON only: each payload is one
+record of a telemetry log as QGroundControl and MAVProxy write it (.tlog, which pymavlink's
+mavutil reads): the receive time in Unix microseconds, 8 bytes big-endian, then the
+message's bytes as they came.
 """
 from __future__ import annotations
 
 import json
 import math
+import struct
 from collections.abc import Callable, Iterable
 from typing import Any
 
@@ -27,6 +33,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 SCHEMA = "octo.telemetry/1"
 KEY_ROOT = "octo"
+RAW_KEY_ROOT = "octo-mavlink"
 ENCODING = "application/json"
 CONTROLLER_CHANNELS = ("x", "y", "roll", "pitch", "z", "yaw")
 WRENCH_NAMES = ("T_cmd", "tau_roll", "tau_pitch", "tau_yaw")
@@ -64,6 +71,15 @@ def mission_key(sysid: int | str) -> str:
 
 def alive_key(sysid: int | str) -> str:
     return f"{KEY_ROOT}/{sysid}/alive"
+
+
+def raw_key(sysid: int | str) -> str:
+    return f"{RAW_KEY_ROOT}/{sysid}"
+
+
+def tlog_record(t_wall_s: float, message: bytes) -> bytes:
+    """One .tlog record: Unix time in microseconds (uint64 big-endian), then the MAVLink bytes."""
+    return struct.pack(">Q", int(round(t_wall_s * 1e6))) + bytes(message)
 
 
 def px4_mode(main: int, sub: int = 0) -> int:

@@ -7,6 +7,8 @@ never stalls the bridge; status, mission and STATUSTEXT: BLOCK, higher priority)
 vehicle the bridge keeps the latest sample of every key and answers zenoh queries on
 `octo/<sysid>/**` with them, and holds the liveliness token `octo/<sysid>/alive` while the
 vehicle's heartbeats arrive, so a subscriber started late gets the current status at once.
+Every message of the vehicle also goes out raw on `octo-mavlink/<sysid>` as a .tlog record
+(telemetry QoS), from which `octo-gcs record` keeps the flight's MAVLink log.
 
 Link health counts wall-clock time: no HEARTBEAT for `link_timeout_s` (3 s, MAVSDK's rule)
 marks the link lost. A vehicle that comes back, restarts (its time stamps go backwards) or
@@ -158,6 +160,10 @@ class TelemetryBridge:
                 v.publishers[key] = self.session.declare_publisher(
                     key, encoding=zenoh.Encoding.APPLICATION_JSON, congestion_control=qos.congestion,
                     priority=qos.priority, express=qos.express)
+            v.publishers[schema.raw_key(sysid)] = self.session.declare_publisher(
+                schema.raw_key(sysid), encoding=zenoh.Encoding.APPLICATION_OCTET_STREAM,
+                congestion_control=TELEMETRY_QOS.congestion, priority=TELEMETRY_QOS.priority,
+                express=TELEMETRY_QOS.express)
             v.queryable = self.session.declare_queryable(f"{schema.KEY_ROOT}/{sysid}/**",
                                                          lambda q, v=v: self._answer(q, v))
             self.log(f"vehicle {sysid} seen")
@@ -240,6 +246,9 @@ class TelemetryBridge:
         t_wall = time.time() if t_wall is None else t_wall
         v = self._channel(sysid)
         self._count(v, msg)
+        raw = msg.get_msgbuf()
+        if raw:
+            v.publishers[schema.raw_key(sysid)].put(schema.tlog_record(t_wall, raw))
         if kind == "HEARTBEAT":
             v.last_heartbeat = _now()
             v.status = schema.heartbeat_fields(msg)

@@ -6,7 +6,10 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import socket
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -16,6 +19,7 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
+from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.timeseries import EXTRA_COLUMNS, TIMESERIES_COLUMNS, read_csv, write_csv
@@ -528,10 +532,28 @@ def test_octo_gcs_record_and_plot(net: Net, bridged: Bridged, tmp_path: Path, ca
     feeder.start()
     # The recording session runs in the main thread: in this process of many sessions, zenoh 1.10
     # sometimes routed nothing to a subscriber opened in another thread (docs/ZENOH.md, caveats).
+    t_start = time.time()
     code = gcs_cli.main(["record", "--out", str(out_dir), "--duration", "0.5", "--timeout", "20", "--case", "step",
                          "--profile", "ideal", *_zenoh_args(net)])
     feeder.join(timeout=20)
     assert not failures and code == 0
+    # flight.tlog: every message the bridge got, as QGroundControl logs it; pymavlink reads it back
+    log = mavutil.mavlink_connection(str(out_dir / "flight.tlog"))
+    counts: dict[str, int] = {}
+    stamps = []
+    while (msg := log.recv_match()) is not None:
+        counts[msg.get_type()] = counts.get(msg.get_type(), 0) + 1
+        stamps.append(msg._timestamp)
+    log.close()
+    assert counts.get("HEARTBEAT", 0) >= 60 and counts.get("ATTITUDE", 0) >= 55, counts
+    for kind in ("LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED", "ACTUATOR_OUTPUT_STATUS", "DEBUG_FLOAT_ARRAY"):
+        assert counts.get(kind, 0) >= 55, counts
+    assert "BAD_DATA" not in counts and t_start <= stamps[0] <= stamps[-1] <= time.time()
+    assert stamps == sorted(stamps)
+    dump = subprocess.run([sys.executable, shutil.which("mavlogdump.py", path=str(Path(sys.executable).parent)),
+                           "--types", "ATTITUDE", str(out_dir / "flight.tlog")],
+                          capture_output=True, text=True, timeout=60)
+    assert dump.returncode == 0 and dump.stdout.count("ATTITUDE {") == counts["ATTITUDE"]
     cols = read_csv(out_dir / "timeseries.csv")
     assert cols["t"][0] == 0.0 and cols["t"][-1] == pytest.approx(0.5) and cols["x_ref"][0] == 1.0
     metrics = json.loads((out_dir / "metrics.json").read_text())
@@ -547,6 +569,7 @@ def test_octo_gcs_record_without_data_fails_cleanly(net: Net, tmp_path: Path, ca
     assert gcs_cli.main(["record", "--out", str(tmp_path / "r"), "--timeout", "0.5", *_zenoh_args(net)]) == 1
     err = capsys.readouterr().err
     assert "nothing received" in err and "octo/*/**" in err and "the reference never changed" not in err
+    assert not (tmp_path / "r" / "flight.tlog").exists()  # no empty log left behind
 
 
 def test_recorder_tells_no_reference_from_a_reference_that_never_changed() -> None:
