@@ -200,6 +200,7 @@ def truth_rms(plant_csv: Path, case: str, t0: float, duration: float, window_sta
 def run_hil(cfg: HilConfig, out_dir: Path, out: TextIO = sys.stderr) -> dict:
     """Fly the case over an emulated serial line; returns the rehearsal report (also printed)."""
     from autopilot.airframe import load_airframe
+    from gcs_tools.runs.figures import make_figures
     from gcs_tools.runs.metrics import DEFAULT_SETTLE_WINDOW_S, compute_metrics
     from autopilot.timeseries import read_csv
 
@@ -241,6 +242,12 @@ def run_hil(cfg: HilConfig, out_dir: Path, out: TextIO = sys.stderr) -> dict:
     airframe = load_airframe()
     metrics = compute_metrics(read_csv(ts_path), case=cfg.case, profile=cfg.profile, wall_seconds=duration,
                               thrust_min_N=airframe.thrust_min_N, thrust_max_N=airframe.thrust_max_N)
+    settings = {"profile": cfg.profile, "config": {"duration": duration, "gains": cfg.gains, "epsilon": cfg.epsilon},
+                "airframe": {"name": airframe.name},
+                "link": f"HIL serial {cfg.baud} baud, {cfg.latency_s * 1e3:g} ± {cfg.jitter_s * 1e3:g} ms, "
+                        f"{cfg.loss:.0%} loss"}
+    figures = make_figures(ts_path, cfg.case, out_dir, thrust_max_N=airframe.thrust_max_N, settings=settings,
+                           airframe=airframe)
     rms = metrics["rms_position_error_m"]
     target = HIL_RMS_TARGET_M[cfg.case]
     rtf = float(flew.group(2)) if flew else None
@@ -265,6 +272,7 @@ def run_hil(cfg: HilConfig, out_dir: Path, out: TextIO = sys.stderr) -> dict:
         "rms_truth_position_error_m": rms_truth,
         "meets_target": rms is not None and rms <= target and real_time,
         "metrics": metrics,
+        "figures": [str(f) for f in figures],
     }
 
     def ms(x: float) -> str:

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from matplotlib.figure import Figure
 from matplotlib.image import imread
 
 from autopilot.timeseries import TimeseriesError, write_csv
@@ -74,3 +75,85 @@ def test_decimate_bounds_points_and_keeps_extremes() -> None:
     assert yd.max() == 5.0 and yd.min() == y.min()
     short_t, short_y = decimate(t[:1000], y[:1000], max_points=2000)
     assert len(short_t) == 1000
+
+
+def _drawn(monkeypatch, tmp_path: Path, case: str, settings: dict | None = None) -> dict[str, Figure]:
+    """make_figures on a synthetic run with a metrics.json beside it; the figures it saved, by file name."""
+    import json
+
+    from gcs_tools.runs import figures
+    run = tmp_path / "run"
+    run.mkdir()
+    csv = write_csv(run / "timeseries.csv", synthetic_columns(case, duration=20.0))
+    if settings is not None:
+        (run / "metrics.json").write_text(json.dumps(settings))
+    saved: dict[str, Figure] = {}
+    monkeypatch.setattr(figures, "_save", lambda fig, path: saved.setdefault(path.name, fig) and path)
+    make_figures(csv, case, tmp_path / "figs", thrust_max_N=9.8)
+    return saved
+
+
+SETTINGS = {"case": "step", "profile": "realistic", "airframe": {"name": "coax-octo-paper"},
+            "config": {"gains": "paper", "adapt": False, "epsilon": 0.0, "mass_scale": 1.3, "duration": 20.0}}
+
+
+@pytest.mark.parametrize("case", ["step", "circle"])
+def test_every_figure_says_what_was_flown(monkeypatch, tmp_path: Path, case: str) -> None:
+    saved = _drawn(monkeypatch, tmp_path, case, {**SETTINGS, "case": case})
+    assert sorted(saved) == sorted(EXPECTED[case])
+    for name, fig in saved.items():
+        title = fig.get_suptitle()
+        for part in (f"scenario {case} 20 s", "profile realistic", "ABSMC gains paper, fixed γ, ε 0", "mass ×1.3",
+                     "airframe coax-octo-paper"):
+            assert part in title, (name, title)
+
+
+def test_errors_are_on_a_log_scale_with_the_rms_window_marked_and_written(monkeypatch, tmp_path: Path) -> None:
+    fig = _drawn(monkeypatch, tmp_path, "step")["errors.png"]
+    axes = fig.get_axes()
+    assert len(axes) == 4
+    for ax in axes:
+        assert ax.get_yscale() == "log"
+        window = [p for p in ax.patches if p.get_label().startswith("RMS window from 10 s")]
+        assert len(window) == 1 and window[0].get_x() == pytest.approx(10.0)  # the step's 10 s window
+        assert [v for v in ax.lines if list(v.get_xdata()) == [10.0, 10.0]]  # its start, a line
+        (rms,) = [x.get_text() for x in ax.texts if x.get_text().startswith("RMS ")]
+        assert float(rms.split()[1]) > 0.0
+    # first-order approach from 1 m with tau 0.8 s: x's RMS over 10..20 s in closed form
+    t = np.arange(5001) * 0.002 + 10.0
+    expected = np.sqrt(np.mean(np.exp(-t / 0.8) ** 2))
+    (text,) = [x.get_text() for x in axes[0].texts]
+    assert float(text.split()[1]) == pytest.approx(expected, rel=2e-2)
+
+
+def test_path_is_drawn_in_3d_and_top_down_on_equal_axes(monkeypatch, tmp_path: Path) -> None:
+    fig = _drawn(monkeypatch, tmp_path, "circle")["path_3d.png"]
+    ax3, top = fig.get_axes()
+    assert ax3.name == "3d" and top.name == "rectilinear"
+    assert top.get_aspect() == 1.0
+    styles = {line.get_label(): line.get_linestyle() for line in top.lines}
+    assert styles["vehicle"] == "-" and styles["reference"] == "--"
+    # 3-D box sides in proportion to the data's spans: one metre is one metre on every axis
+    spans = np.array([np.ptp(ax3.get_xlim()), np.ptp(ax3.get_ylim()), np.ptp(ax3.get_zlim())])
+    np.testing.assert_allclose(ax3.get_box_aspect() / ax3.get_box_aspect().max(), spans / spans.max(), rtol=1e-6)
+    assert spans[2] > 5 * spans[0]  # the synthetic circle: 0.5 m across, 5 m up
+
+
+def test_thrusts_are_drawn_per_coaxial_pair_upper_solid_lower_dashed(monkeypatch, tmp_path: Path) -> None:
+    from gcs_tools.runs.figures import coaxial_pairs
+    from autopilot.airframe import load_airframe
+    pairs = coaxial_pairs(load_airframe())
+    assert [(u, lo) for _, u, lo in pairs] == [(0, 1), (2, 3), (4, 5), (6, 7)]  # airframes/coax_octo_paper.toml
+    assert [name for name, _, _ in pairs] == ["right", "front", "left", "rear"]
+    fig = _drawn(monkeypatch, tmp_path, "step")["thrusts.png"]
+    axes = fig.get_axes()
+    assert len(axes) == 4
+    colours = set()
+    for ax, (arm, upper, lower) in zip(axes, pairs):
+        assert ax.get_title() == f"{arm} arm"
+        lines = {line.get_label(): line for line in ax.lines}
+        up, down = lines[f"T{upper + 1} upper"], lines[f"T{lower + 1} lower"]
+        assert up.get_linestyle() == "-" and down.get_linestyle() == "--"
+        assert up.get_color() == down.get_color()
+        colours.add(up.get_color())
+    assert len(colours) == 4  # one colour per arm

@@ -221,6 +221,26 @@ def _phase_summary(t: np.ndarray, err: np.ndarray, height_ref: np.ndarray, span:
             "min_reference_height_m": float(np.min(height_ref[a:b]))}
 
 
+def settle_start(case: str, settle_window_start_s: float | None = None) -> float:
+    """The RMS window's start into the mission phase: the given one, or the case's default."""
+    if settle_window_start_s is not None:
+        return float(settle_window_start_s)
+    if case not in DEFAULT_SETTLE_WINDOW_S:
+        raise ValueError(f"no default settle window for case '{case}': pass settle_window_start_s")
+    return DEFAULT_SETTLE_WINDOW_S[case]
+
+
+def rms_window(columns: Mapping[str, np.ndarray], case: str,
+               settle_window_start_s: float | None = None) -> tuple[float, float] | None:
+    """[start, end] in t of the RMS window (module docstring); None when the mission phase ends first."""
+    mission = flight_phases(columns)["mission"]
+    if mission is None:
+        return None
+    t = np.asarray(columns["t"], float)[mission[0]:mission[1]]
+    inside = t[t >= t[0] + settle_start(case, settle_window_start_s)]
+    return (float(inside[0]), float(inside[-1])) if inside.size else None
+
+
 def compute_metrics(columns: Mapping[str, np.ndarray], *, case: str, profile: str, wall_seconds: float,
                     thrust_min_N: float, thrust_max_N: float,
                     settle_window_start_s: float | None = None) -> dict[str, Any]:
@@ -231,10 +251,7 @@ def compute_metrics(columns: Mapping[str, np.ndarray], *, case: str, profile: st
     t = np.asarray(columns["t"], dtype=float)
     if t.size < 2:
         raise ValueError(f"need at least two samples to compute metrics, got {t.size}")
-    if settle_window_start_s is None:
-        if case not in DEFAULT_SETTLE_WINDOW_S:
-            raise ValueError(f"no default settle window for case '{case}': pass settle_window_start_s")
-        settle_window_start_s = DEFAULT_SETTLE_WINDOW_S[case]
+    settle_window_start_s = settle_start(case, settle_window_start_s)
     dt = float(np.median(np.diff(t)))
     sim_seconds = float(t[-1] - t[0])
     spans = flight_phases(columns)
@@ -256,9 +273,9 @@ def compute_metrics(columns: Mapping[str, np.ndarray], *, case: str, profile: st
         value, ref = _channel_signals(c, ch)
         channels[ch] = channel_metrics(t, value, ref, angular=(ch == "yaw"))
 
-    window = t >= t[0] + settle_window_start_s
+    span = rms_window(columns, case, settle_window_start_s)
+    window = np.zeros(t.size, bool) if span is None else (t >= span[0]) & (t <= span[1])
     rms = math.sqrt(float(np.mean(err[m0:m1][window] ** 2))) if window.any() else None
-    rms_window = [float(t[window][0]), float(t[-1])] if window.any() else None
     yaw_err = np.abs(wrap_angle(c["yaw_ref"] - c["yaw"]))
 
     thrusts = np.column_stack([c[name] for name in THRUST_COLUMNS])
@@ -279,7 +296,7 @@ def compute_metrics(columns: Mapping[str, np.ndarray], *, case: str, profile: st
         "wall_seconds": float(wall_seconds),
         "real_time_factor": sim_seconds / wall_seconds if wall_seconds > 0 else None,
         "settle_window_start_s": float(settle_window_start_s),
-        "rms_window_s": rms_window,
+        "rms_window_s": None if span is None else list(span),
         "rms_position_error_m": rms,
         "max_yaw_error_rad": float(np.max(yaw_err)),
         "channels": channels,
