@@ -760,7 +760,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     if tlog_path is not None:
         artefacts.append(f"{tlog_path} ({tlog.messages} MAVLink messages)")
     if args.figures:
-        artefacts += make_figures(csv_path, case, out, thrust_max_N=airframe.thrust_max_N)
+        artefacts += make_figures(csv_path, case, out, thrust_max_N=airframe.thrust_max_N, airframe=airframe)
     rms = metrics["rms_position_error_m"]
     print(f"{st.rows} rows ({st.incomplete_rows} incomplete left out), case {case}, RMS position error from "
           f"{metrics['settle_window_start_s']:g} s into the mission: {'n/a' if rms is None else f'{rms:.3e} m'}, "

@@ -140,8 +140,8 @@ def test_path_is_drawn_in_3d_and_top_down_on_equal_axes(monkeypatch, tmp_path: P
 
 
 def test_thrusts_are_drawn_per_coaxial_pair_upper_solid_lower_dashed(monkeypatch, tmp_path: Path) -> None:
-    from gcs_tools.runs.figures import coaxial_pairs
     from autopilot.airframe import load_airframe
+    from gcs_tools.runs.figures import coaxial_pairs
     pairs = coaxial_pairs(load_airframe())
     assert [(u, lo) for _, u, lo in pairs] == [(0, 1), (2, 3), (4, 5), (6, 7)]  # airframes/coax_octo_paper.toml
     assert [name for name, _, _ in pairs] == ["right", "front", "left", "rear"]

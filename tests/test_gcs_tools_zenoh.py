@@ -552,7 +552,7 @@ def test_octo_gcs_record_and_plot(net: Net, bridged: Bridged, tmp_path: Path, ca
     assert stamps == sorted(stamps)
     dump = subprocess.run([sys.executable, shutil.which("mavlogdump.py", path=str(Path(sys.executable).parent)),
                            "--types", "ATTITUDE", str(out_dir / "flight.tlog")],
-                          capture_output=True, text=True, timeout=60)
+                          capture_output=True, text=True, timeout=60, check=False)
     assert dump.returncode == 0 and dump.stdout.count("ATTITUDE {") == counts["ATTITUDE"]
     cols = read_csv(out_dir / "timeseries.csv")
     assert cols["t"][0] == 0.0 and cols["t"][-1] == pytest.approx(0.5) and cols["x_ref"][0] == 1.0

@@ -198,7 +198,7 @@ def errors(c: Columns, title: str, subtitle: str, window: tuple[float, float] | 
                        label=f"RMS window from {window[0]:g} s")
             ax.axvline(window[0], color=WINDOW_COLOUR, lw=1.2)
             ax.text(0.98, 0.95, f"RMS {rms:.2e} {unit}", transform=ax.transAxes, ha="right", va="top",
-                    fontsize="small", bbox=dict(boxstyle="round", fc="white", ec=WINDOW_COLOUR))
+                    fontsize="small", bbox={"boxstyle": "round", "fc": "white", "ec": WINDOW_COLOUR})
         for (a, b, what), hatch in zip(shaded, ("", "//")):
             ax.axvspan(a, b, color="0.5", alpha=0.15, lw=0, hatch=hatch, label=what)
         ax.set_title(f"{key} error")
