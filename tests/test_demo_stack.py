@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from pymavlink import mavutil
 
 from autopilot.timeseries import TIMESERIES_COLUMNS, read_csv
 
@@ -29,3 +30,11 @@ def test_circle_mission_through_the_stack_meets_case2_from_the_zenoh_recording(t
     assert metrics["max_yaw_error_rad"] <= 1e-3
     assert metrics["thrust_max_N"] <= metrics["thrust_limit_max_N"]
     assert "RMS position error from 15 s" in proc.stdout
+    # the flight's MAVLink, as QGroundControl logs it, beside the recording
+    log = mavutil.mavlink_connection(str(out / "flight.tlog"))
+    kinds = set()
+    while (msg := log.recv_match()) is not None:
+        kinds.add(msg.get_type())
+    log.close()
+    assert {"HEARTBEAT", "LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED", "MISSION_CURRENT",
+            "EXTENDED_SYS_STATE"} <= kinds and "BAD_DATA" not in kinds
