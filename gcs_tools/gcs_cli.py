@@ -747,9 +747,13 @@ def cmd_record(args: argparse.Namespace) -> int:
         raise Failed(f"{exc}{hint}") from None
     case = guess_case(columns) if args.case == "auto" else args.case
     csv_path = write_csv(out / "timeseries.csv", columns)
-    metrics = compute_metrics(read_csv(csv_path), case=case, profile=args.profile,
-                              wall_seconds=recorder.wall_seconds, thrust_min_N=airframe.thrust_min_N,
-                              thrust_max_N=airframe.thrust_max_N)
+    try:
+        metrics = compute_metrics(read_csv(csv_path), case=case, profile=args.profile,
+                                  wall_seconds=recorder.wall_seconds, thrust_min_N=airframe.thrust_min_N,
+                                  thrust_max_N=airframe.thrust_max_N)
+    except ValueError as exc:  # e.g. a vehicle that never left the ground: the data are kept, no metrics
+        kept = ", ".join(str(p) for p in (csv_path, tlog_path) if p is not None)
+        raise Failed(f"no metrics: {exc} (wrote {kept})") from None
     st = recorder.stats
     metrics["config"] = {"source": "zenoh", "sysid": recorder.sysid, "time_origin": args.time_origin,
                          "origin_sim_s": None if recorder.origin_ms is None else recorder.origin_ms / 1000.0,

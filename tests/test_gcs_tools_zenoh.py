@@ -565,6 +565,38 @@ def test_octo_gcs_record_and_plot(net: Net, bridged: Bridged, tmp_path: Path, ca
     assert gcs_cli.main(["plot", str(tmp_path / "missing")]) == 2
 
 
+def test_octo_gcs_record_of_a_vehicle_that_never_flies_keeps_the_data_but_no_metrics(
+        net: Net, bridged: Bridged, tmp_path: Path, capsys) -> None:
+    out_dir = tmp_path / "idle"
+    failures: list[BaseException] = []
+
+    def feed() -> None:  # on the ground in ground idle: the reference 0.5 m below the vehicle
+        try:
+            wait_until(lambda: len(net.hub.info.peers_zid()) == 1, "the recorder to join")
+            time.sleep(0.5)
+            src = Source(bridged.port)
+            announce(src, bridged)
+            for k in range(40):
+                msgs = tick(1000 + 20 * k)
+                msgs[0] = mavlink.MAVLink_local_position_ned_message(1000 + 20 * k, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+                msgs[2] = mavlink.MAVLink_position_target_local_ned_message(1000 + 20 * k, 1, 0, 0.0, 0.0, 0.5,
+                                                                            0, 0, 0, 0, 0, 0, 0.0, 0.0)
+                src.send(heartbeat(armed=False), *msgs)
+                time.sleep(0.002)
+            src.close()
+        except BaseException as exc:
+            failures.append(exc)
+    feeder = threading.Thread(target=feed)
+    feeder.start()
+    code = gcs_cli.main(["record", "--out", str(out_dir), "--time-origin", "first", "--duration", "0.5",
+                         "--timeout", "20", "--case", "step", *_zenoh_args(net)])
+    feeder.join(timeout=20)
+    assert not failures and code == 1
+    err = capsys.readouterr().err
+    assert "no metrics: no mission phase" in err and "timeseries.csv" in err and "flight.tlog" in err
+    assert (out_dir / "timeseries.csv").exists() and not (out_dir / "metrics.json").exists()
+
+
 def test_octo_gcs_record_without_data_fails_cleanly(net: Net, tmp_path: Path, capsys) -> None:
     assert gcs_cli.main(["record", "--out", str(tmp_path / "r"), "--timeout", "0.5", *_zenoh_args(net)]) == 1
     err = capsys.readouterr().err
