@@ -30,7 +30,7 @@ from autopilot.airframe import AirframeError, load_airframe
 from autopilot.geodesy import DEFAULT_HOME, Home, parse_home
 from gcs_tools import missions as ms
 from gcs_tools import telemetry_schema as schema
-from gcs_tools.recorder import Recorder, guess_case
+from gcs_tools.recorder import TLOG_NAME, Recorder, TlogWriter, guess_case
 from gcs_tools.vehicle import (DEFAULT_CONNECT, SCRIPT_SYSTEM_ID, LinkError, ProgressEvent, Vehicle, VehicleError,
                                VehicleTimeout, open_mavlink, with_instance)
 from gcs_tools.zenoh_bridge import TelemetryBridge, open_session, request_streams, run_bridge, zenoh_config
@@ -243,9 +243,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=_positive, metavar="S", default=3.0,
                    help="with --once: wait S seconds for answers (default: %(default)g)")
 
-    p = sub.add_parser("record", parents=[zen], help="record zenoh telemetry as timeseries.csv + metrics.json",
+    p = sub.add_parser("record", parents=[zen],
+                       help="record zenoh telemetry as timeseries.csv + metrics.json + flight.tlog",
                        description="Record one vehicle's zenoh telemetry into DIR/timeseries.csv (the flight-core "
-                                   "format, reference and state) and DIR/metrics.json; stops at --duration, "
+                                   "format, reference and state) and DIR/metrics.json, and its raw MAVLink into "
+                                   "DIR/flight.tlog (QGroundControl's telemetry log format); stops at --duration, "
                                    "--until-landed, --timeout or Ctrl-C, and writes what it has.")
     p.add_argument("--out", metavar="DIR", required=True, help="output directory (required)")
     p.add_argument("--sysid", type=_sysid, metavar="ID", default=None,
@@ -585,6 +587,12 @@ def cmd_bridge(args: argparse.Namespace) -> int:
     return 0
 
 
+def tracking(status: dict[str, Any]) -> bool:
+    """Is the vehicle tracking its reference (armed and off the ground)? On the ground the reference
+    is ground idle, below the vehicle on purpose, and its distance is no error."""
+    return bool(status.get("armed")) and status.get("landed_state") in schema.IN_AIR_LANDED_STATES
+
+
 class WatchConsole:
     """Latest telemetry per vehicle and the rate of each topic, rendered as one line per vehicle."""
 
@@ -632,7 +640,7 @@ class WatchConsole:
                 parts.append(f"item {(m.get('seq') or 0) + 1}/{m['total']} {m.get('state', '')}")
             if pos:
                 parts.append(f"N {pos['x']:7.3f} E {pos['y']:7.3f} alt {-pos['z']:6.3f} m")
-                if ref and None not in (ref.get("x"), ref.get("y"), ref.get("z")):
+                if tracking(st) and ref and None not in (ref.get("x"), ref.get("y"), ref.get("z")):
                     err = math.dist((pos["x"], pos["y"], pos["z"]), (ref["x"], ref["y"], ref["z"]))
                     parts.append(f"|e| {err * 1000:8.2f} mm")
             link = st.get("link") or {}
@@ -696,7 +704,7 @@ def cmd_watch(args: argparse.Namespace) -> int:
 def cmd_record(args: argparse.Namespace) -> int:
     from autopilot.timeseries import read_csv, write_csv
     from gcs_tools.runs.figures import make_figures
-    from gcs_tools.runs.metrics import compute_metrics, write_metrics
+    from gcs_tools.runs.metrics import compute_metrics, describe_phases, write_metrics
     try:
         airframe = load_airframe(args.airframe)
     except AirframeError as exc:
@@ -712,7 +720,10 @@ def cmd_record(args: argparse.Namespace) -> int:
     stop = recorder.done
     _stop_on_sigterm(stop)
     key = f"{schema.KEY_ROOT}/{'*' if args.sysid is None else args.sysid}/**"
-    sub = session.declare_subscriber(key, recorder.subscriber_callback(_log))
+    tlog = TlogWriter(out / TLOG_NAME, recorder)
+    subs = [session.declare_subscriber(key, recorder.subscriber_callback(_log)),
+            session.declare_subscriber(schema.raw_key("*" if args.sysid is None else args.sysid),
+                                       tlog.subscriber_callback())]
     _log(f"recording {key} -> {out}")
     end = math.inf if args.timeout is None else time.monotonic() + args.timeout
     try:
@@ -724,17 +735,25 @@ def cmd_record(args: argparse.Namespace) -> int:
         _log("interrupted: writing what was recorded")
     finally:
         time.sleep(RECORD_LINGER_S)  # samples already on their way complete the last rows
-        sub.undeclare()
+        for sub in subs:
+            sub.undeclare()
         session.close()
+        tlog_path = tlog.close()
     try:
         columns = recorder.columns()
     except ValueError as exc:
-        raise Failed(str(exc)) from None
+        hint = "" if recorder.stats.samples else (f" on {key} (is a bridge publishing there: octo-sim up or "
+                                                  "octo-gcs bridge; --zenoh-connect and --sysid right?)")
+        raise Failed(f"{exc}{hint}") from None
     case = guess_case(columns) if args.case == "auto" else args.case
     csv_path = write_csv(out / "timeseries.csv", columns)
-    metrics = compute_metrics(read_csv(csv_path), case=case, profile=args.profile,
-                              wall_seconds=recorder.wall_seconds, thrust_min_N=airframe.thrust_min_N,
-                              thrust_max_N=airframe.thrust_max_N)
+    try:
+        metrics = compute_metrics(read_csv(csv_path), case=case, profile=args.profile,
+                                  wall_seconds=recorder.wall_seconds, thrust_min_N=airframe.thrust_min_N,
+                                  thrust_max_N=airframe.thrust_max_N)
+    except ValueError as exc:  # e.g. a vehicle that never left the ground: the data are kept, no metrics
+        kept = ", ".join(str(p) for p in (csv_path, tlog_path) if p is not None)
+        raise Failed(f"no metrics: {exc} (wrote {kept})") from None
     st = recorder.stats
     metrics["config"] = {"source": "zenoh", "sysid": recorder.sysid, "time_origin": args.time_origin,
                          "origin_sim_s": None if recorder.origin_ms is None else recorder.origin_ms / 1000.0,
@@ -742,12 +761,15 @@ def cmd_record(args: argparse.Namespace) -> int:
                          "samples": st.samples}
     metrics["airframe"] = {"name": airframe.name, "source": airframe.source}
     artefacts = [csv_path, write_metrics(out / "metrics.json", metrics)]
+    if tlog_path is not None:
+        artefacts.append(f"{tlog_path} ({tlog.messages} MAVLink messages)")
     if args.figures:
-        artefacts += make_figures(csv_path, case, out, thrust_max_N=airframe.thrust_max_N)
+        artefacts += make_figures(csv_path, case, out, thrust_max_N=airframe.thrust_max_N, airframe=airframe)
     rms = metrics["rms_position_error_m"]
     print(f"{st.rows} rows ({st.incomplete_rows} incomplete left out), case {case}, RMS position error from "
-          f"{metrics['settle_window_start_s']:g} s: {'n/a' if rms is None else f'{rms:.3e} m'}, "
+          f"{metrics['settle_window_start_s']:g} s into the mission: {'n/a' if rms is None else f'{rms:.3e} m'}, "
           f"max |yaw error| {metrics['max_yaw_error_rad']:.3e} rad")
+    print(describe_phases(metrics))
     print("wrote " + ", ".join(str(p) for p in artefacts))
     return 0
 

@@ -10,16 +10,22 @@ Keys (sysid = the vehicle's MAVLink system id):
     octo/<sysid>/status              armed, mode, landed, mission progress, link health
     octo/<sysid>/mission             mission progress (MISSION_CURRENT, MISSION_ITEM_REACHED)
     octo/<sysid>/alive               liveliness token while the vehicle's heartbeats arrive
+    octo-mavlink/<sysid>             every MAVLink message of the vehicle, raw, as a .tlog record
 
-Every payload is a JSON object (encoding application/json) with the envelope
+Every payload but the raw MAVLink's is a JSON object (encoding application/json) with the envelope
 `schema`, `sysid`, `topic`, `t_sim_s` (the autopilot's simulated time of the sample; for
 messages without a time stamp, the latest one seen from that vehicle) and `t_wall_s` (Unix
 time when the bridge received the message, for latency measurement). NaN is sent as null.
+The raw stream has its own root, so `octo/<sysid>/**` stays JSON only: each payload is one
+record of a telemetry log as QGroundControl and MAVProxy write it (.tlog, which pymavlink's
+mavutil reads): the receive time in Unix microseconds, 8 bytes big-endian, then the
+message's bytes as they came.
 """
 from __future__ import annotations
 
 import json
 import math
+import struct
 from collections.abc import Callable, Iterable
 from typing import Any
 
@@ -27,6 +33,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 SCHEMA = "octo.telemetry/1"
 KEY_ROOT = "octo"
+RAW_KEY_ROOT = "octo-mavlink"
 ENCODING = "application/json"
 CONTROLLER_CHANNELS = ("x", "y", "roll", "pitch", "z", "yaw")
 WRENCH_NAMES = ("T_cmd", "tau_roll", "tau_pitch", "tau_yaw")
@@ -42,6 +49,7 @@ PX4_AUTO_SUB_MODES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "R
 PX4_MAIN_AUTO = 4
 PX4_SUB_MISSION = 4
 LANDED_STATES = {0: "undefined", 1: "on_ground", 2: "in_air", 3: "takeoff", 4: "landing"}
+IN_AIR_LANDED_STATES = (2, 3, 4)  # MAV_LANDED_STATE: in the air, taking off or landing
 MISSION_STATES = {0: "unknown", 1: "no_mission", 2: "not_started", 3: "active", 4: "paused", 5: "complete"}
 SENSOR_BITS = {"gyro": 0x1, "accel": 0x2, "mag": 0x4, "baro": 0x8, "gps": 0x20, "prearm": 0x10000000}
 UINT16_MAX = 65535
@@ -63,6 +71,15 @@ def mission_key(sysid: int | str) -> str:
 
 def alive_key(sysid: int | str) -> str:
     return f"{KEY_ROOT}/{sysid}/alive"
+
+
+def raw_key(sysid: int | str) -> str:
+    return f"{RAW_KEY_ROOT}/{sysid}"
+
+
+def tlog_record(t_wall_s: float, message: bytes) -> bytes:
+    """One .tlog record: Unix time in microseconds (uint64 big-endian), then the MAVLink bytes."""
+    return struct.pack(">Q", int(round(t_wall_s * 1e6))) + bytes(message)
 
 
 def px4_mode(main: int, sub: int = 0) -> int:

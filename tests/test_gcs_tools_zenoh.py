@@ -6,7 +6,10 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import socket
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -16,6 +19,7 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
+from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.timeseries import EXTRA_COLUMNS, TIMESERIES_COLUMNS, read_csv, write_csv
@@ -392,8 +396,8 @@ def test_recorder_joins_ticks_and_sets_the_time_origin_at_the_reference_change()
             first.add(p)
             none.add(p)
     assert first.columns()["t"][0] == 0.0 and list(none.columns()["t"]) == pytest.approx([1.0, 1.02, 1.04, 1.06, 1.08, 1.1])
-    with pytest.raises(ValueError, match="the reference never changed"):
-        Recorder().add(_payloads(1000, 0.0)[0]) or Recorder().columns()
+    with pytest.raises(ValueError, match="nothing received"):
+        Recorder().columns()
 
 
 def test_recorder_stops_at_duration_or_when_landed_again() -> None:
@@ -528,10 +532,28 @@ def test_octo_gcs_record_and_plot(net: Net, bridged: Bridged, tmp_path: Path, ca
     feeder.start()
     # The recording session runs in the main thread: in this process of many sessions, zenoh 1.10
     # sometimes routed nothing to a subscriber opened in another thread (docs/ZENOH.md, caveats).
+    t_start = time.time()
     code = gcs_cli.main(["record", "--out", str(out_dir), "--duration", "0.5", "--timeout", "20", "--case", "step",
                          "--profile", "ideal", *_zenoh_args(net)])
     feeder.join(timeout=20)
     assert not failures and code == 0
+    # flight.tlog: every message the bridge got, as QGroundControl logs it; pymavlink reads it back
+    log = mavutil.mavlink_connection(str(out_dir / "flight.tlog"))
+    counts: dict[str, int] = {}
+    stamps = []
+    while (msg := log.recv_match()) is not None:
+        counts[msg.get_type()] = counts.get(msg.get_type(), 0) + 1
+        stamps.append(msg._timestamp)
+    log.close()
+    assert counts.get("HEARTBEAT", 0) >= 60 and counts.get("ATTITUDE", 0) >= 55, counts
+    for kind in ("LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED", "ACTUATOR_OUTPUT_STATUS", "DEBUG_FLOAT_ARRAY"):
+        assert counts.get(kind, 0) >= 55, counts
+    assert "BAD_DATA" not in counts and t_start <= stamps[0] <= stamps[-1] <= time.time()
+    assert stamps == sorted(stamps)
+    dump = subprocess.run([sys.executable, shutil.which("mavlogdump.py", path=str(Path(sys.executable).parent)),
+                           "--types", "ATTITUDE", str(out_dir / "flight.tlog")],
+                          capture_output=True, text=True, timeout=60, check=False)
+    assert dump.returncode == 0 and dump.stdout.count("ATTITUDE {") == counts["ATTITUDE"]
     cols = read_csv(out_dir / "timeseries.csv")
     assert cols["t"][0] == 0.0 and cols["t"][-1] == pytest.approx(0.5) and cols["x_ref"][0] == 1.0
     metrics = json.loads((out_dir / "metrics.json").read_text())
@@ -543,9 +565,64 @@ def test_octo_gcs_record_and_plot(net: Net, bridged: Bridged, tmp_path: Path, ca
     assert gcs_cli.main(["plot", str(tmp_path / "missing")]) == 2
 
 
+def test_octo_gcs_record_of_a_vehicle_that_never_flies_keeps_the_data_but_no_metrics(
+        net: Net, bridged: Bridged, tmp_path: Path, capsys) -> None:
+    out_dir = tmp_path / "idle"
+    failures: list[BaseException] = []
+
+    def feed() -> None:  # on the ground in ground idle: the reference 0.5 m below the vehicle
+        try:
+            wait_until(lambda: len(net.hub.info.peers_zid()) == 1, "the recorder to join")
+            time.sleep(0.5)
+            src = Source(bridged.port)
+            announce(src, bridged)
+            for k in range(40):
+                msgs = tick(1000 + 20 * k)
+                msgs[0] = mavlink.MAVLink_local_position_ned_message(1000 + 20 * k, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+                msgs[2] = mavlink.MAVLink_position_target_local_ned_message(1000 + 20 * k, 1, 0, 0.0, 0.0, 0.5,
+                                                                            0, 0, 0, 0, 0, 0, 0.0, 0.0)
+                src.send(heartbeat(armed=False), *msgs)
+                time.sleep(0.002)
+            src.close()
+        except BaseException as exc:
+            failures.append(exc)
+    feeder = threading.Thread(target=feed)
+    feeder.start()
+    code = gcs_cli.main(["record", "--out", str(out_dir), "--time-origin", "first", "--duration", "0.5",
+                         "--timeout", "20", "--case", "step", *_zenoh_args(net)])
+    feeder.join(timeout=20)
+    assert not failures and code == 1
+    err = capsys.readouterr().err
+    assert "no metrics: no mission phase" in err and "timeseries.csv" in err and "flight.tlog" in err
+    assert (out_dir / "timeseries.csv").exists() and not (out_dir / "metrics.json").exists()
+
+
 def test_octo_gcs_record_without_data_fails_cleanly(net: Net, tmp_path: Path, capsys) -> None:
     assert gcs_cli.main(["record", "--out", str(tmp_path / "r"), "--timeout", "0.5", *_zenoh_args(net)]) == 1
-    assert "the reference never changed" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "nothing received" in err and "octo/*/**" in err and "the reference never changed" not in err
+    assert not (tmp_path / "r" / "flight.tlog").exists()  # no empty log left behind
+
+
+def test_recorder_tells_no_reference_from_a_reference_that_never_changed() -> None:
+    base = {"sysid": 1, "t_sim_s": 1.0, "t_wall_s": 0.0}
+    rec = Recorder(1)
+    rec.add({**base, "topic": "attitude", "roll": 0, "pitch": 0, "yaw": 0, "p": 0, "q": 0, "r": 0})
+    with pytest.raises(ValueError, match="no reference received"):
+        rec.columns()
+    rec.add({**base, "topic": "reference", "x": 0, "y": 0, "z": 0, "yaw": 0})
+    with pytest.raises(ValueError, match="the reference never changed"):
+        rec.columns()
+
+
+@pytest.mark.parametrize("armed, landed_state, shown", [(True, 2, True), (True, 3, True), (True, 4, True),
+                                                         (True, 1, False), (False, 1, False), (False, 2, False)])
+def test_watch_shows_the_error_only_while_tracking(armed: bool, landed_state: int, shown: bool) -> None:
+    console = gcs_cli.WatchConsole()
+    console.latest[1] = {"status": {"armed": armed, "landed_state": landed_state, "landed": "x", "mode": "AUTO.LAND"},
+                         "position": {"x": 1.0, "y": 1.0, "z": 0.0}, "reference": {"x": 1.0, "y": 1.0, "z": 0.5}}
+    (line,) = console.lines()
+    assert ("|e|   500.00 mm" in line) == shown and "alt" in line
 
 
 def test_octo_gcs_fly_bridge_publishes_while_flying(net: Net, capsys) -> None:
