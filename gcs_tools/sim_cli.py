@@ -372,6 +372,10 @@ def summary(metrics: dict[str, Any]) -> str:
         f"simulated {metrics['sim_seconds']:.2f} s in {metrics['wall_seconds']:.2f} s wall: "
         f"{_fmt(metrics['real_time_factor'], '.1f', '-')}x real time",
     ]
+    if "phases" in metrics:
+        from gcs_tools.runs.metrics import describe_phases
+
+        lines.append(describe_phases(metrics))
     return "\n".join(lines)
 
 
