@@ -46,6 +46,8 @@ COMMAND_IN_PROGRESS_TIMEOUT_S = 10.0
 HEARTBEAT_PERIOD_S = 1.0
 DISARM_GRACE_S = 2.0  # a vehicle that disarms on touchdown may report the last item just after
 ARM_MAGIC_FORCE = 21196
+REASON_GRACE_S = 0.3  # after a refusal, wait this long for the STATUSTEXT that says why
+REFUSAL_PREFIXES = {mavlink.MAV_CMD_COMPONENT_ARM_DISARM: ("Arming denied", "Disarming denied")}  # PX4's words
 MISSION = mavlink.MAV_MISSION_TYPE_MISSION
 Message = Any
 
@@ -85,6 +87,7 @@ class CommandError(VehicleError):
         self.command = command
         self.result = result
         self.result_name = enum_name("MAV_RESULT", result)
+        self.reason = reason
         text = f"{command_name(command)} refused: {self.result_name}"
         super().__init__(text + (f"; vehicle says: {reason}" if reason else ""))
 
@@ -299,12 +302,14 @@ class MissionClear(Transfer):
 class CommandTransfer(Transfer):
     """COMMAND_LONG -> COMMAND_ACK for the same command; resent with confirmation + 1 on timeout.
 
-    IN_PROGRESS keeps waiting (up to COMMAND_IN_PROGRESS_TIMEOUT_S without resending).
+    IN_PROGRESS keeps waiting (up to COMMAND_IN_PROGRESS_TIMEOUT_S without resending). A refusal
+    raises CommandError without a reason: the STATUSTEXT explaining it may still be on its way
+    (`Vehicle.command` waits for it, see `refusal_reason`).
     """
 
     def __init__(self, command: int, params: Sequence[float], target_system: int,
                  target_component: int = AUTOPILOT_COMPONENT_ID, timeout_s: float = COMMAND_TIMEOUT_S,
-                 retries: int = COMMAND_RETRIES, reason: Callable[[], str] = lambda: "") -> None:
+                 retries: int = COMMAND_RETRIES) -> None:
         super().__init__(target_system, target_component, timeout_s, retries)
         if len(params) > 7:
             raise ValueError(f"a command has at most 7 params, got {len(params)}")
@@ -313,7 +318,6 @@ class CommandTransfer(Transfer):
         self.confirmation = 0
         self.operation = f"command {command_name(command)}"
         self.result: int | None = None
-        self.reason = reason
 
     def _send(self) -> list[Message]:
         return [mavlink.MAVLink_command_long_message(self.target_system, self.target_component, self.command,
@@ -339,8 +343,22 @@ class CommandTransfer(Transfer):
         self.result = msg.result
         self._finish()
         if msg.result != mavlink.MAV_RESULT_ACCEPTED:
-            raise CommandError(self.command, msg.result, self.reason())
+            raise CommandError(self.command, msg.result)
         return []
+
+
+def refusal_reason(texts: Iterable[tuple[float, int, str]], since: float, until: float,
+                   prefixes: Sequence[str] = ()) -> str:
+    """The STATUSTEXT that explains a refusal, from (time, severity, text) received in [since, until]:
+    the latest starting with one of `prefixes` (the refusal's own words, e.g. "Arming denied"),
+    else the latest of severity WARNING or worse; "" when none. Older or milder texts that
+    happen to arrive meanwhile ("Mission accepted: 2 items") are not the reason."""
+    window = [(severity, text) for t, severity, text in texts if since <= t <= until]
+    own = [text for _, text in window if text.startswith(tuple(prefixes))] if prefixes else []
+    if own:
+        return own[-1]
+    serious = [text for severity, text in window if severity <= mavlink.MAV_SEVERITY_WARNING]
+    return serious[-1] if serious else ""
 
 
 # --- The client ----------------------------------------------------------------------------
@@ -585,15 +603,27 @@ class Vehicle:
                 self.send(m)
         return transfer
 
-    def _reason_since(self, start: float) -> Callable[[], str]:
-        return lambda: "; ".join(text for t, _, text in self.state.statustext if t >= start)
+    def _reason(self, since: float, prefixes: Sequence[str] = ()) -> str:
+        """The STATUSTEXT explaining a refusal just received: the autopilot sends it with (or just
+        after) the refusal, so wait up to REASON_GRACE_S for it (less once one has come)."""
+        deadline = time.monotonic() + REASON_GRACE_S
+        while True:
+            now = time.monotonic()
+            reason = refusal_reason(self.state.statustext, since, now, prefixes)
+            if (reason and (not prefixes or reason.startswith(tuple(prefixes)))) or now >= deadline:
+                return reason
+            self.poll(deadline - now)
 
     def command(self, command: int, *params: float, timeout_s: float = COMMAND_TIMEOUT_S,
                 retries: int = COMMAND_RETRIES) -> None:
-        """Send COMMAND_LONG until its COMMAND_ACK; raises CommandError unless ACCEPTED."""
-        t = CommandTransfer(command, params, self._target(), timeout_s=timeout_s, retries=retries,
-                            reason=self._reason_since(time.monotonic()))
-        self.run(t)
+        """Send COMMAND_LONG until its COMMAND_ACK; raises CommandError unless ACCEPTED, with the
+        vehicle's STATUSTEXT that explains the refusal."""
+        sent = time.monotonic()
+        try:
+            self.run(CommandTransfer(command, params, self._target(), timeout_s=timeout_s, retries=retries))
+        except CommandError as exc:
+            reason = self._reason(sent, REFUSAL_PREFIXES.get(command, ()))
+            raise CommandError(exc.command, exc.result, reason) from None
 
     def arm(self) -> None:
         self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)

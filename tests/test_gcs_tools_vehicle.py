@@ -39,6 +39,8 @@ class FakeConfig:
     ignore_commands: int = 0  # ignore the first N COMMAND_LONGs (as if lost)
     arm_result: int = mavlink.MAV_RESULT_ACCEPTED
     arm_reason: str = ""
+    reason_after_ack: bool = False  # the reason's STATUSTEXT follows the ACK, as octo-autopilot sends it
+    stale_text: str = ""  # an INFO STATUSTEXT of something else, sent just before a refusal
     item_time_s: float = 0.15  # how long each mission item "flies"
     disarm_at_item: int | None = None  # disarm when this item starts (a failsafe)
     start_result: int | None = None  # answer MISSION_START / DO_SET_MODE with this instead
@@ -142,6 +144,9 @@ class FakeAutopilot:
     def _command_ack(self, command: int, result: int) -> None:
         self.send(mavlink.MAVLink_command_ack_message(command, result, 0, 0, self.peer_sys, self.peer_comp))
 
+    def _statustext(self, severity: int, text: str) -> None:
+        self.send(mavlink.MAVLink_statustext_message(severity, text.encode(), 0, 0))
+
     def _handle(self, msg: object) -> None:
         kind = msg.get_type()
         self.received.append(kind)
@@ -199,11 +204,15 @@ class FakeAutopilot:
             self.cfg.ignore_commands -= 1
             return
         if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            if msg.param1 == 1 and self.cfg.arm_result != mavlink.MAV_RESULT_ACCEPTED:
-                if self.cfg.arm_reason:
-                    self.send(mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_CRITICAL,
-                                                                 self.cfg.arm_reason.encode(), 0, 0))
-                self._command_ack(c, self.cfg.arm_result)
+            cfg = self.cfg
+            if msg.param1 == 1 and cfg.arm_result != mavlink.MAV_RESULT_ACCEPTED:
+                if cfg.stale_text:
+                    self._statustext(mavlink.MAV_SEVERITY_INFO, cfg.stale_text)
+                if cfg.arm_reason and not cfg.reason_after_ack:
+                    self._statustext(mavlink.MAV_SEVERITY_CRITICAL, cfg.arm_reason)
+                self._command_ack(c, cfg.arm_result)
+                if cfg.arm_reason and cfg.reason_after_ack:
+                    self._statustext(mavlink.MAV_SEVERITY_CRITICAL, cfg.arm_reason)
                 return
             self.armed = msg.param1 == 1
             self._command_ack(c, mavlink.MAV_RESULT_ACCEPTED)
@@ -358,6 +367,31 @@ def test_commands_ack_and_refusals_carry_the_reason(link) -> None:
     vehicle.land()
     vehicle.disarm()
     vehicle.wait_armed(False, 2.0)
+
+
+def test_a_refusal_reports_its_own_statustext_not_one_that_arrived_meanwhile(link) -> None:
+    vehicle, start = link
+    start(FakeConfig(arm_result=mavlink.MAV_RESULT_DENIED, arm_reason="Arming denied: no fresh state",
+                     reason_after_ack=True, stale_text="Mission accepted: 2 items"))
+    with pytest.raises(vh.CommandError) as err:
+        vehicle.arm()
+    assert err.value.reason == "Arming denied: no fresh state"
+    assert str(err.value).endswith("vehicle says: Arming denied: no fresh state")
+
+
+def test_refusal_reason_picks_the_commands_own_text_within_the_window() -> None:
+    warn, crit, info = mavlink.MAV_SEVERITY_WARNING, mavlink.MAV_SEVERITY_CRITICAL, mavlink.MAV_SEVERITY_INFO
+    arming = ("Arming denied", "Disarming denied")
+    texts = [(0.5, crit, "Arming denied: not landed"),  # before the send: another command's
+             (1.01, info, "Mission accepted: 2 items"),  # arrived late, says nothing about this command
+             (1.02, crit, "Failsafe: something"),
+             (1.03, crit, "Arming denied: no fresh state"),
+             (9.0, crit, "Arming denied: later")]  # after the window
+    assert vh.refusal_reason(texts, 1.0, 1.5, arming) == "Arming denied: no fresh state"
+    assert vh.refusal_reason(texts, 1.0, 1.5) == "Arming denied: no fresh state"  # the latest serious one
+    assert vh.refusal_reason(texts[:3], 1.0, 1.5, arming) == "Failsafe: something"  # no own words: serious
+    assert vh.refusal_reason(texts[:2], 1.0, 1.5, arming) == ""  # INFO explains no refusal
+    assert vh.refusal_reason([(1.1, warn, "Takeoff denied: disarmed")], 1.0, 1.5) == "Takeoff denied: disarmed"
 
 
 def test_commands_are_resent_until_acked(link) -> None:
@@ -628,3 +662,4 @@ def test_octo_gcs_fly_lands_a_mission_that_ends_in_the_air(fake_for_cli, tmp_pat
     assert _cli(port, "fly", str(path), "--timeout", "20") == 0
     assert "commanded NAV_LAND (the mission ends in the air)" in capsys.readouterr().err
     assert [m.command for m in fake.commands].count(mavlink.MAV_CMD_NAV_LAND) >= 1
+
