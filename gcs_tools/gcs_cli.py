@@ -31,8 +31,8 @@ from autopilot.geodesy import DEFAULT_HOME, Home, parse_home
 from gcs_tools import missions as ms
 from gcs_tools import telemetry_schema as schema
 from gcs_tools.recorder import Recorder, guess_case
-from gcs_tools.vehicle import (DEFAULT_CONNECT, SCRIPT_SYSTEM_ID, LinkError, ProgressEvent, Vehicle, VehicleError,
-                               VehicleTimeout, open_mavlink, with_instance)
+from gcs_tools.vehicle import (DEFAULT_CONNECT, SCRIPT_SYSTEM_ID, CommandError, LinkError, ProgressEvent, Vehicle,
+                               VehicleError, VehicleTimeout, open_mavlink, with_instance)
 from gcs_tools.zenoh_bridge import TelemetryBridge, open_session, request_streams, run_bridge, zenoh_config
 
 PROG = "octo-gcs"
@@ -457,7 +457,13 @@ class FlyProgress:
 CASES = ("step", "circle")
 LANDING_COMMANDS = (ms.MAV_CMD_NAV_LAND, 20)  # NAV_LAND, NAV_RETURN_TO_LAUNCH
 LANDED_ON_GROUND = 1  # MAV_LANDED_STATE_ON_GROUND
+TEMPORARILY_REJECTED = 1  # MAV_RESULT_TEMPORARILY_REJECTED
 ARMABLE_TIMEOUT_S = 30.0  # a vehicle still starting up (no state yet) is not armable: wait for it
+ARM_TRIES = 4  # an arm refused for a transient reason is tried again, this many tries in all ...
+ARM_RETRY_WINDOW_S = 30.0  # ... within this long after the first
+ARMING_DENIED = "Arming denied: "  # the autopilot's refusal, then its pre-arm failures joined by ", "
+TRANSIENT_PREARM_FAILURES = frozenset(("no fresh state", "state invalid"))  # Commander.prearm_failures that
+# pass by themselves once the autopilot's loop has caught up (a first-run compile pause, a busy machine)
 BUILDER_OPTIONS = ("north", "east", "hold_s", "radius", "period", "turns", "centre_north", "centre_east",
                    "altitude", "yaw_deg")
 
@@ -500,8 +506,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
         vehicle.listeners.append(progress.tick)
         _print_items(items, sys.stderr)
         _upload(vehicle, items)
-        vehicle.wait_armable(min(ARMABLE_TIMEOUT_S, max(0.1, deadline - time.monotonic())))
-        vehicle.arm()
+        arm_when_armable(vehicle, deadline)
         armed_by_us = True
         vehicle.wait_armed(True, 5.0)
         vehicle.start_mission()
@@ -537,6 +542,36 @@ def cmd_fly(args: argparse.Namespace) -> int:
             bridge.close()
         if session is not None:
             session.close()
+
+
+def transient_refusal(exc: CommandError) -> bool:
+    """An arm refused for what passes by itself: TEMPORARILY_REJECTED, or only transient pre-arm failures."""
+    if exc.result == TEMPORARILY_REJECTED:
+        return True
+    if not exc.reason.startswith(ARMING_DENIED):
+        return False
+    return set(exc.reason.removeprefix(ARMING_DENIED).split(", ")) <= TRANSIENT_PREARM_FAILURES
+
+
+def arm_when_armable(vehicle: Vehicle, deadline: float) -> None:
+    """Wait until the vehicle is armable, arm; an arm refused for a transient reason (the state
+    late while the autopilot catches up) is tried again, ARM_TRIES in all within ARM_RETRY_WINDOW_S,
+    after a fresh SYS_STATUS says armable; then the last refusal is raised, with its reason."""
+    vehicle.wait_armable(min(ARMABLE_TIMEOUT_S, max(0.1, deadline - time.monotonic())))
+    give_up = min(deadline, time.monotonic() + ARM_RETRY_WINDOW_S)
+    for attempt in range(1, ARM_TRIES + 1):
+        try:
+            vehicle.arm()
+            return
+        except CommandError as exc:
+            left = give_up - time.monotonic()
+            if attempt == ARM_TRIES or left <= 0 or not transient_refusal(exc):
+                raise
+            _log(f"arming refused ({exc.reason or exc.result_name}): try {attempt + 1}/{ARM_TRIES} once armable")
+            try:
+                vehicle.wait_armable(left, fresh=True)
+            except VehicleTimeout:
+                raise exc from None
 
 
 def _land_after_failure(vehicle: Vehicle) -> None:

@@ -727,8 +727,11 @@ class Vehicle:
         self.wait_for(lambda _m: self.state.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND, timeout,
                       "landed (EXTENDED_SYS_STATE ON_GROUND)")
 
-    def wait_armable(self, timeout: float) -> None:
-        """Wait until SYS_STATUS says the pre-arm checks pass (health bit 0x10000000)."""
+    def wait_armable(self, timeout: float, fresh: bool = False) -> None:
+        """Wait until SYS_STATUS says the pre-arm checks pass (health bit 0x10000000); with `fresh`,
+        a SYS_STATUS received from now on must say so (the last one may predate a refusal)."""
+        if fresh:
+            self.state.armable = False
         self.wait_for(lambda _m: self.state.armable, timeout, "armable (SYS_STATUS pre-arm checks passed)")
 
     def wait_armed(self, armed: bool, timeout: float) -> None:

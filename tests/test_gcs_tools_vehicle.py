@@ -39,6 +39,7 @@ class FakeConfig:
     ignore_commands: int = 0  # ignore the first N COMMAND_LONGs (as if lost)
     arm_result: int = mavlink.MAV_RESULT_ACCEPTED
     arm_reason: str = ""
+    arm_refusals: int | None = None  # refuse only the first N arms with arm_result (None: every one)
     reason_after_ack: bool = False  # the reason's STATUSTEXT follows the ACK, as octo-autopilot sends it
     stale_text: str = ""  # an INFO STATUSTEXT of something else, sent just before a refusal
     item_time_s: float = 0.15  # how long each mission item "flies"
@@ -205,7 +206,9 @@ class FakeAutopilot:
             return
         if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             cfg = self.cfg
-            if msg.param1 == 1 and cfg.arm_result != mavlink.MAV_RESULT_ACCEPTED:
+            if msg.param1 == 1 and cfg.arm_result != mavlink.MAV_RESULT_ACCEPTED and cfg.arm_refusals != 0:
+                if cfg.arm_refusals is not None:
+                    cfg.arm_refusals -= 1
                 if cfg.stale_text:
                     self._statustext(mavlink.MAV_SEVERITY_INFO, cfg.stale_text)
                 if cfg.arm_reason and not cfg.reason_after_ack:
@@ -663,3 +666,65 @@ def test_octo_gcs_fly_lands_a_mission_that_ends_in_the_air(fake_for_cli, tmp_pat
     assert "commanded NAV_LAND (the mission ends in the air)" in capsys.readouterr().err
     assert [m.command for m in fake.commands].count(mavlink.MAV_CMD_NAV_LAND) >= 1
 
+
+# --- arming in `octo-gcs fly`: transient refusals are retried ------------------------------
+
+class ArmingVehicle:
+    """Stands in for Vehicle in gcs_cli.arm_when_armable: refusals to raise, then acceptance."""
+
+    def __init__(self, *refusals: vh.CommandError) -> None:
+        self.refusals = list(refusals)
+        self.arms = 0
+        self.waits: list[bool] = []  # the `fresh` of each wait_armable
+
+    def wait_armable(self, timeout: float, fresh: bool = False) -> None:
+        assert timeout > 0
+        self.waits.append(fresh)
+
+    def arm(self) -> None:
+        self.arms += 1
+        if self.refusals:
+            raise self.refusals.pop(0)
+
+
+def _denied(reason: str, result: int = mavlink.MAV_RESULT_DENIED) -> vh.CommandError:
+    return vh.CommandError(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, result, reason)
+
+
+def test_an_arm_refused_for_a_transient_reason_is_retried_once_armable_again() -> None:
+    v = ArmingVehicle(_denied("Arming denied: no fresh state"), _denied("Arming denied: state invalid"))
+    gcs_cli.arm_when_armable(v, time.monotonic() + 60)
+    assert v.arms == 3 and v.waits == [False, True, True]
+
+
+def test_an_arm_refused_for_a_lasting_reason_is_not_retried() -> None:
+    for reason in ("Arming denied: no fresh state, not landed", "Arming denied: mission invalid", "Preflight Fail"):
+        v = ArmingVehicle(_denied(reason))
+        with pytest.raises(vh.CommandError, match=reason):
+            gcs_cli.arm_when_armable(v, time.monotonic() + 60)
+        assert v.arms == 1 and v.waits == [False]
+
+
+def test_transient_arm_refusals_are_tried_a_bounded_number_of_times_and_the_reason_kept() -> None:
+    v = ArmingVehicle(*[_denied("Arming denied: no fresh state")] * 10)
+    with pytest.raises(vh.CommandError, match="vehicle says: Arming denied: no fresh state"):
+        gcs_cli.arm_when_armable(v, time.monotonic() + 60)
+    assert v.arms == gcs_cli.ARM_TRIES
+    v = ArmingVehicle(*[_denied("", mavlink.MAV_RESULT_TEMPORARILY_REJECTED)] * 10)
+    with pytest.raises(vh.CommandError, match="TEMPORARILY_REJECTED"):
+        gcs_cli.arm_when_armable(v, time.monotonic() + 60)
+    assert v.arms == gcs_cli.ARM_TRIES
+    v = ArmingVehicle(*[_denied("Arming denied: no fresh state")] * 10)
+    with pytest.raises(vh.CommandError):
+        gcs_cli.arm_when_armable(v, time.monotonic() - 1)  # no time left: no retry
+    assert v.arms == 1
+
+
+def test_octo_gcs_fly_retries_an_arm_refused_while_the_state_is_not_fresh(fake_for_cli, capsys) -> None:
+    port, start = fake_for_cli
+    fake = start(FakeConfig(arm_result=mavlink.MAV_RESULT_DENIED, arm_refusals=1, reason_after_ack=True,
+                            arm_reason="Arming denied: no fresh state", stale_text="Mission accepted: 2 items"))
+    assert _cli(port, "fly", "step", "--timeout", "20") == 0
+    err = capsys.readouterr().err
+    assert "arming refused (Arming denied: no fresh state): try 2/4 once armable" in err
+    assert [m.param1 for m in fake.commands if m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM][:2] == [1, 1]
