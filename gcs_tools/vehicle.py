@@ -31,6 +31,7 @@ if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # mavutil was imported befor
     mavutil.set_dialect("common")
 
 from gcs_tools.missions import MissionItem, command_name, numbered  # noqa: E402
+from gcs_tools.param_files import float32, value_text  # noqa: E402
 from gcs_tools.telemetry_schema import (  # noqa: E402
     PX4_MAIN_AUTO, PX4_SUB_MISSION, enum_name, mode_name)
 
@@ -46,6 +47,10 @@ COMMAND_IN_PROGRESS_TIMEOUT_S = 10.0
 HEARTBEAT_PERIOD_S = 1.0
 DISARM_GRACE_S = 2.0  # a vehicle that disarms on touchdown may report the last item just after
 ARM_MAGIC_FORCE = 21196
+PARAM_TIMEOUT_S = 0.5
+PARAM_RETRIES = 4
+PARAM_LIST_TIMEOUT_S = 1.0  # no new PARAM_VALUE of a list this long: ask for the missing ones
+PARAM_READ_BATCH = 10  # missing indices asked for per timeout
 REASON_GRACE_S = 0.3  # after a refusal, wait this long for the STATUSTEXT that says why
 REFUSAL_PREFIXES = {mavlink.MAV_CMD_COMPONENT_ARM_DISARM: ("Arming denied", "Disarming denied")}  # PX4's words
 MISSION = mavlink.MAV_MISSION_TYPE_MISSION
@@ -78,6 +83,15 @@ class MissionTransferError(VehicleError):
 
 class MissionProtocolError(VehicleError):
     """The vehicle broke the mission protocol (asked for an item that does not exist, acked early)."""
+
+
+class ParamRefused(VehicleError):
+    """PARAM_SET answered with the old value; carries the vehicle's STATUSTEXT reason."""
+
+    def __init__(self, name: str, asked: float, kept: float, reason: str = "") -> None:
+        self.name, self.asked, self.kept, self.reason = name, asked, kept, reason
+        text = f"{name} {value_text(asked)} refused: the vehicle kept {value_text(kept)}"
+        super().__init__(text + (f"; vehicle says: {reason}" if reason else ""))
 
 
 class CommandError(VehicleError):
@@ -344,6 +358,142 @@ class CommandTransfer(Transfer):
         self._finish()
         if msg.result != mavlink.MAV_RESULT_ACCEPTED:
             raise CommandError(self.command, msg.result)
+        return []
+
+
+@dataclass(frozen=True)
+class Param:
+    """A parameter as a PARAM_VALUE reports it."""
+
+    name: str
+    value: float
+    type: int
+    index: int
+    count: int
+
+    @classmethod
+    def from_message(cls, msg: Message) -> Param:
+        return cls(param_name(msg.param_id), msg.param_value, msg.param_type, msg.param_index, msg.param_count)
+
+
+def param_name(param_id: str | bytes) -> str:
+    """PARAM_*.param_id as text: up to 16 characters, NUL-terminated only when shorter."""
+    if isinstance(param_id, bytes):
+        param_id = param_id.decode("ascii", "replace")
+    return param_id.split("\x00", 1)[0]
+
+
+class ParamList(Transfer):
+    """PARAM_REQUEST_LIST -> every PARAM_VALUE (param_index of param_count). When they stop coming
+    (timeout_s without a new one), the indices still missing are asked for with PARAM_REQUEST_READ
+    by index, PARAM_READ_BATCH at a time, as QGroundControl does; no first answer: the list is
+    asked for again."""
+
+    operation = "parameter list"
+
+    def __init__(self, target_system: int, target_component: int = AUTOPILOT_COMPONENT_ID,
+                 timeout_s: float = PARAM_LIST_TIMEOUT_S, retries: int = PARAM_RETRIES) -> None:
+        super().__init__(target_system, target_component, timeout_s, retries)
+        self.count: int | None = None
+        self.received: dict[int, Param] = {}
+
+    @property
+    def params(self) -> list[Param]:
+        """What has come, in index order."""
+        return [self.received[i] for i in sorted(self.received)]
+
+    def missing(self) -> list[int]:
+        return [] if self.count is None else [i for i in range(self.count) if i not in self.received]
+
+    def _first(self) -> list[Message]:
+        return [mavlink.MAVLink_param_request_list_message(self.target_system, self.target_component)]
+
+    def _resend(self) -> list[Message]:
+        if self.count is None:
+            return self._first()
+        return [mavlink.MAVLink_param_request_read_message(self.target_system, self.target_component, b"", i)
+                for i in self.missing()[:PARAM_READ_BATCH]]
+
+    def _waiting_for(self) -> str:
+        if self.count is None:
+            return "the first PARAM_VALUE"
+        missing = self.missing()
+        return f"PARAM_VALUE for {len(missing)} of {self.count} parameters (index {missing[0]}, ...)"
+
+    def handle(self, msg: Message, now: float) -> list[Message]:
+        if self.done or msg.get_type() != "PARAM_VALUE":
+            return []
+        p = Param.from_message(msg)
+        if not 0 <= p.index < p.count:
+            return []  # not a list answer (an echo with index -1, as some autopilots send)
+        if p.count != self.count:  # the first answer, or the vehicle's table changed: its count rules
+            self.count = p.count
+            self.received = {i: q for i, q in self.received.items() if i < p.count}
+        if p.index not in self.received:
+            self._progress(now)
+        self.received[p.index] = p
+        if len(self.received) == self.count:
+            self._finish()
+        return []
+
+
+class ParamRead(Transfer):
+    """PARAM_REQUEST_READ by name -> its PARAM_VALUE."""
+
+    def __init__(self, name: str, target_system: int, target_component: int = AUTOPILOT_COMPONENT_ID,
+                 timeout_s: float = PARAM_TIMEOUT_S, retries: int = PARAM_RETRIES) -> None:
+        super().__init__(target_system, target_component, timeout_s, retries)
+        self.name = name
+        self.operation = f"parameter read {name}"
+        self.param: Param | None = None
+
+    def _first(self) -> list[Message]:
+        return [mavlink.MAVLink_param_request_read_message(self.target_system, self.target_component,
+                                                           self.name.encode(), -1)]
+
+    _resend = _first
+
+    def _waiting_for(self) -> str:
+        return f"PARAM_VALUE {self.name} (does the vehicle have such a parameter?)"
+
+    def handle(self, msg: Message, now: float) -> list[Message]:
+        if self.done or msg.get_type() != "PARAM_VALUE" or param_name(msg.param_id) != self.name:
+            return []
+        self.param = Param.from_message(msg)
+        self._finish()
+        return []
+
+
+class ParamSet(Transfer):
+    """PARAM_SET -> the PARAM_VALUE echo of that name. An echo with another value is a refusal
+    (ParamRefused: the vehicle kept its value); values go as float32, compared exactly."""
+
+    def __init__(self, name: str, value: float, param_type: int, target_system: int,
+                 target_component: int = AUTOPILOT_COMPONENT_ID, timeout_s: float = PARAM_TIMEOUT_S,
+                 retries: int = PARAM_RETRIES) -> None:
+        super().__init__(target_system, target_component, timeout_s, retries)
+        self.name = name
+        self.value = float32(value)
+        self.param_type = param_type
+        self.operation = f"parameter set {name}"
+        self.param: Param | None = None
+
+    def _first(self) -> list[Message]:
+        return [mavlink.MAVLink_param_set_message(self.target_system, self.target_component, self.name.encode(),
+                                                  self.value, self.param_type)]
+
+    _resend = _first
+
+    def _waiting_for(self) -> str:
+        return f"PARAM_VALUE {self.name} (the echo of PARAM_SET)"
+
+    def handle(self, msg: Message, now: float) -> list[Message]:
+        if self.done or msg.get_type() != "PARAM_VALUE" or param_name(msg.param_id) != self.name:
+            return []
+        self.param = Param.from_message(msg)
+        self._finish()
+        if self.param.value != self.value:
+            raise ParamRefused(self.name, self.value, self.param.value)
         return []
 
 
@@ -657,6 +807,37 @@ class Vehicle:
 
     def request_message(self, message_id: int) -> None:
         self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, message_id)
+
+    def takeoff(self, altitude_m: float = math.nan) -> None:
+        """NAV_TAKEOFF to altitude_m above home in p7 (NaN: the vehicle's MIS_TKO_ALT), yaw kept."""
+        nan = math.nan
+        self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, altitude_m)
+
+    def return_to_launch(self) -> None:
+        self.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)
+
+    def params(self) -> list[Param]:
+        """Every parameter (PARAM_REQUEST_LIST, missing ones read by index), in index order."""
+        t = ParamList(self._target())
+        self.run(t)
+        return t.params
+
+    def param(self, name: str) -> Param:
+        t = ParamRead(name, self._target())
+        self.run(t)
+        assert t.param is not None
+        return t.param
+
+    def set_param(self, name: str, value: float, param_type: int = mavlink.MAV_PARAM_TYPE_REAL32) -> Param:
+        """PARAM_SET until the echo; ParamRefused (with the vehicle's STATUSTEXT) if it kept its value."""
+        sent = time.monotonic()
+        t = ParamSet(name, value, param_type, self._target())
+        try:
+            self.run(t)
+        except ParamRefused as exc:
+            raise ParamRefused(exc.name, exc.asked, exc.kept, self._reason(sent, (name,))) from None
+        assert t.param is not None
+        return t.param
 
     def upload_mission(self, items: Iterable[MissionItem],
                        progress: Callable[[int, int], None] | None = None) -> MissionUpload:
