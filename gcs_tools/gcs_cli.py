@@ -3,10 +3,16 @@
     octo-gcs mission step|circle [options] --out FILE   write a paper mission as a QGC WPL 110 file
     octo-gcs upload FILE | download [--out FILE] | clear
     octo-gcs fly step|circle|FILE                        upload, arm, start, follow, land, disarm
+    octo-gcs arm | disarm [--force] | takeoff [ALT] | land | rtl | hold | mode NAME
+    octo-gcs param get NAME | set NAME VALUE | list | save FILE | load FILE
     octo-gcs bridge                                      MAVLink -> zenoh
     octo-gcs watch                                       live console of the zenoh telemetry
     octo-gcs record --out DIR                            zenoh -> timeseries.csv + metrics.json
     octo-gcs plot DIR                                    paper-style figures of a recording
+
+The verbs (arm ... param) wait for the COMMAND_ACK (param set: the PARAM_VALUE echo), print the
+result, and send no HEARTBEAT: a one-shot command is no ground station staying connected, so
+its exit is no lost GCS link to the vehicle's failsafe.
 
 Exit codes: 0 done, 1 the vehicle or the link failed (timeout, refusal, mission not completed),
 2 bad input (options, files), 130 interrupted. Results go to stdout, progress to stderr.
@@ -29,10 +35,12 @@ import zenoh
 from autopilot.airframe import AirframeError, load_airframe
 from autopilot.geodesy import DEFAULT_HOME, Home, parse_home
 from gcs_tools import missions as ms
+from gcs_tools import param_files as pf
 from gcs_tools import telemetry_schema as schema
 from gcs_tools.recorder import Recorder, guess_case
-from gcs_tools.vehicle import (DEFAULT_CONNECT, SCRIPT_SYSTEM_ID, CommandError, LinkError, ProgressEvent, Vehicle,
-                               VehicleError, VehicleTimeout, open_mavlink, with_instance)
+from gcs_tools.vehicle import (AUTOPILOT_COMPONENT_ID, DEFAULT_CONNECT, SCRIPT_SYSTEM_ID, CommandError, LinkError,
+                               Param, ParamRefused, ProgressEvent, Vehicle, VehicleError, VehicleTimeout, open_mavlink,
+                               with_instance)
 from gcs_tools.zenoh_bridge import TelemetryBridge, open_session, request_streams, run_bridge, zenoh_config
 
 PROG = "octo-gcs"
@@ -41,6 +49,10 @@ DEFAULT_HEARTBEAT_TIMEOUT_S = 30.0
 HOME_WAIT_S = 3.0
 PROGRESS_INTERVAL_S = 0.25
 RECORD_LINGER_S = 0.2
+# PX4's mode names, as HEARTBEAT.custom_mode decodes (main << 16 | sub << 24): name -> (main, sub)
+PX4_MODES = {**{name: (main, 0) for main, name in schema.PX4_MAIN_MODES.items() if main != schema.PX4_MAIN_AUTO},
+             **{f"AUTO.{name}": (schema.PX4_MAIN_AUTO, sub) for sub, name in schema.PX4_AUTO_SUB_MODES.items()}}
+HOLD_MODE = "AUTO.LOITER"  # MAVSDK's Hold
 
 
 class CliError(Exception):
@@ -219,6 +231,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also publish the telemetry to zenoh while flying, on this same link "
                         "(default: off; a separate `octo-gcs bridge` needs a port of its own)")
 
+    _add_verbs(sub, mav)
+
     p = sub.add_parser("bridge", parents=[mav, zen], help="publish MAVLink telemetry to zenoh",
                        description="Republish the autopilot's telemetry under octo/<sysid>/... on zenoh "
                                    "(docs/ZENOH.md) until interrupted.")
@@ -277,6 +291,67 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _mode_name(text: str) -> str:
+    name = text.upper()
+    if name not in PX4_MODES:
+        raise argparse.ArgumentTypeError(f"unknown mode {text!r}; choose from {', '.join(PX4_MODES)}")
+    return name
+
+
+def _add_verbs(sub: Any, mav: argparse.ArgumentParser) -> None:
+    """The ground verbs: one command each, its COMMAND_ACK (or PARAM_VALUE echo) printed."""
+    ack = " Waits for the COMMAND_ACK; a refusal exits 1 with the vehicle's reason."
+
+    def verb(name: str, text: str) -> argparse.ArgumentParser:
+        return sub.add_parser(name, parents=[mav], help=text, description=text[0].upper() + text[1:] + "." + ack)
+    verb("arm", "arm the motors (COMPONENT_ARM_DISARM 1); refused only for a transient reason (no fresh "
+                f"state, state invalid, TEMPORARILY_REJECTED): tried again once armable, {ARM_TRIES} tries "
+                f"within {ARM_RETRY_WINDOW_S:g} s")
+    verb("disarm", "disarm the motors (COMPONENT_ARM_DISARM 0)").add_argument(
+        "--force", action="store_true",
+        help="force (p2 21196): disarm even in the air, where the vehicle falls (default: off)")
+    verb("takeoff", "climb to ALT above home and hold, armed (NAV_TAKEOFF, ALT in p7)").add_argument(
+        "altitude", metavar="ALT", type=_positive, nargs="?", default=None,
+        help="altitude above home, m (default: the vehicle's MIS_TKO_ALT)")
+    verb("land", "land where the vehicle is (NAV_LAND)")
+    verb("rtl", "return to launch and land (NAV_RETURN_TO_LAUNCH)")
+    verb("hold", f"stop and hold position ({HOLD_MODE}, as MAVSDK's Hold)")
+    p = sub.add_parser("mode", parents=[mav], help="switch flight mode (DO_SET_MODE, PX4 mode names)",
+                       description="Switch the flight mode with DO_SET_MODE, PX4 main/sub mode as "
+                                   "docs/GCS_LINK.md lists them; the vehicle refuses those it does not fly "
+                                   "(MANUAL, ALTCTL, ACRO, STABILIZED: no sticks)." + ack)
+    p.add_argument("mode", metavar="NAME", type=_mode_name, help=f"one of {', '.join(PX4_MODES)} (any case)")
+
+    param = sub.add_parser("param", help="get, set, list, save or load parameters",
+                           description="The vehicle's parameters (PARAM_REQUEST_LIST / READ / SET). Files: "
+                                       "QGroundControl's .params (tab-separated: vehicle-id component-id "
+                                       "name value type) or MAVProxy's (NAME VALUE per line).")
+    psub = param.add_subparsers(dest="param_command", metavar="ACTION", required=True)
+    p = psub.add_parser("get", parents=[mav], help="print one parameter", description="Print NAME VALUE.")
+    p.add_argument("name", metavar="NAME", help="parameter name (case as the vehicle has it)")
+    p = psub.add_parser("set", parents=[mav], help="set one parameter and check the echo",
+                        description="Set a parameter (PARAM_SET with the vehicle's type) and wait for the "
+                                    "PARAM_VALUE echo; an echo with the old value is a refusal: exit 1 with "
+                                    "the vehicle's reason.")
+    p.add_argument("name", metavar="NAME", help="parameter name")
+    p.add_argument("value", metavar="VALUE", type=_finite, help="the new value")
+    psub.add_parser("list", parents=[mav], help="print every parameter, sorted by name",
+                    description="Print every parameter as NAME VALUE, sorted by name.")
+    p = psub.add_parser("save", parents=[mav], help="write every parameter to a file",
+                        description="Write every parameter to FILE in QGroundControl's or MAVProxy's format.")
+    p.add_argument("file", metavar="FILE", help="the file to write")
+    p.add_argument("--format", choices=pf.FORMATS, default="qgc",
+                   help="qgc: QGroundControl's .params (tab-separated, typed); mavproxy: MAVProxy's "
+                        "`param save` (NAME VALUE) (default: %(default)s)")
+    p = psub.add_parser("load", parents=[mav], help="set the parameters of a QGC or MAVProxy file",
+                        description="Set the parameters in FILE (format detected). Every line is checked "
+                                    "first, against the file format and the vehicle's parameter list: a bad "
+                                    "line exits 2 naming it, and nothing is set. Values equal to the "
+                                    "vehicle's are left alone; one refused because another must change first "
+                                    "(a gain above its bound) is tried again after the others.")
+    p.add_argument("file", metavar="FILE", help="a QGroundControl .params or MAVProxy parameter file")
+
+
 # --- helpers ----------------------------------------------------------------------------------
 
 def _connect_string(args: argparse.Namespace) -> str:
@@ -286,11 +361,12 @@ def _connect_string(args: argparse.Namespace) -> str:
         raise CliError(str(exc)) from None
 
 
-def _open_vehicle(args: argparse.Namespace, on_message: Callable[[Any], None] | None = None) -> Vehicle:
+def _open_vehicle(args: argparse.Namespace, on_message: Callable[[Any], None] | None = None,
+                  heartbeat: bool = True) -> Vehicle:
     connect = _connect_string(args)
     try:
         vehicle = Vehicle(connect, target_system=args.sysid, source_system=args.source_sysid,
-                          on_message=on_message)
+                          heartbeat=heartbeat, on_message=on_message)
     except LinkError as exc:
         raise Failed(str(exc)) from None
     try:
@@ -506,7 +582,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
         vehicle.listeners.append(progress.tick)
         _print_items(items, sys.stderr)
         _upload(vehicle, items)
-        arm_when_armable(vehicle, deadline)
+        vehicle.wait_armable(min(ARMABLE_TIMEOUT_S, max(0.1, deadline - time.monotonic())))
+        arm_retrying(vehicle, deadline)
         armed_by_us = True
         vehicle.wait_armed(True, 5.0)
         vehicle.start_mission()
@@ -553,11 +630,10 @@ def transient_refusal(exc: CommandError) -> bool:
     return set(exc.reason.removeprefix(ARMING_DENIED).split(", ")) <= TRANSIENT_PREARM_FAILURES
 
 
-def arm_when_armable(vehicle: Vehicle, deadline: float) -> None:
-    """Wait until the vehicle is armable, arm; an arm refused for a transient reason (the state
-    late while the autopilot catches up) is tried again, ARM_TRIES in all within ARM_RETRY_WINDOW_S,
-    after a fresh SYS_STATUS says armable; then the last refusal is raised, with its reason."""
-    vehicle.wait_armable(min(ARMABLE_TIMEOUT_S, max(0.1, deadline - time.monotonic())))
+def arm_retrying(vehicle: Vehicle, deadline: float) -> None:
+    """Arm; an arm refused for a transient reason (the state late while the autopilot catches up)
+    is tried again, ARM_TRIES in all within ARM_RETRY_WINDOW_S and the deadline, each after a
+    fresh SYS_STATUS says armable; otherwise the refusal is raised, with its reason."""
     give_up = min(deadline, time.monotonic() + ARM_RETRY_WINDOW_S)
     for attempt in range(1, ARM_TRIES + 1):
         try:
@@ -586,6 +662,161 @@ def _land_after_failure(vehicle: Vehicle) -> None:
             _log("commanded NAV_LAND")
     except VehicleError as exc:
         _log(f"could not bring the vehicle down: {exc}")
+
+
+def _with_vehicle(args: argparse.Namespace, action: Callable[[Vehicle], int]) -> int:
+    """Run a verb on the vehicle (no HEARTBEAT of ours: see the module docstring); VehicleError -> Failed."""
+    vehicle = _open_vehicle(args, heartbeat=False)
+    try:
+        return action(vehicle)
+    except VehicleError as exc:
+        raise Failed(str(exc)) from None
+    finally:
+        vehicle.close()
+
+
+def _acked(action: Callable[[Vehicle], None], done: str) -> Callable[[argparse.Namespace], int]:
+    """A verb that is one command: run it, print `done` once it is ACCEPTED."""
+    def verb(args: argparse.Namespace) -> int:
+        def run(vehicle: Vehicle) -> int:
+            action(vehicle)
+            print(done)
+            return 0
+        return _with_vehicle(args, run)
+    return verb
+
+
+def cmd_disarm(args: argparse.Namespace) -> int:
+    def run(vehicle: Vehicle) -> int:
+        vehicle.disarm(force=args.force)
+        print("disarmed" + (" (forced)" if args.force else ""))
+        return 0
+    return _with_vehicle(args, run)
+
+
+def cmd_takeoff(args: argparse.Namespace) -> int:
+    def run(vehicle: Vehicle) -> int:
+        vehicle.takeoff(math.nan if args.altitude is None else args.altitude)
+        print("taking off to " + ("MIS_TKO_ALT" if args.altitude is None else f"{args.altitude:g} m above home"))
+        return 0
+    return _with_vehicle(args, run)
+
+
+def cmd_mode(args: argparse.Namespace) -> int:
+    def run(vehicle: Vehicle) -> int:
+        vehicle.set_mode(*PX4_MODES[args.mode])
+        print(f"mode {args.mode}")
+        return 0
+    return _with_vehicle(args, run)
+
+
+def _param_line(p: Param) -> str:
+    return f"{p.name} {pf.value_text(p.value, p.type)}"
+
+
+def _param_get(args: argparse.Namespace, vehicle: Vehicle) -> int:
+    print(_param_line(vehicle.param(args.name)))
+    return 0
+
+
+def _param_set(args: argparse.Namespace, vehicle: Vehicle) -> int:
+    old = vehicle.param(args.name)  # its type, and a clear error for a name the vehicle does not have
+    problem = pf.check_value(args.value, old.type)
+    if problem is not None:
+        raise CliError(f"{args.name}: {problem}")
+    new = vehicle.set_param(args.name, args.value, old.type)
+    print(f"{args.name} {pf.value_text(old.value, old.type)} -> {pf.value_text(new.value, new.type)}")
+    return 0
+
+
+def _param_list(args: argparse.Namespace, vehicle: Vehicle) -> int:
+    params = vehicle.params()
+    for p in sorted(params, key=lambda p: p.name):
+        print(_param_line(p))
+    _log(f"{len(params)} parameters")
+    return 0
+
+
+def _param_save(args: argparse.Namespace, vehicle: Vehicle) -> int:
+    params = vehicle.params()
+    rows = [(p.name, p.value, p.type) for p in params]
+    try:
+        path = pf.write_params(args.file, rows, args.format, system_id=vehicle.target_system or 1,
+                               component_id=AUTOPILOT_COMPONENT_ID)
+    except OSError as exc:
+        raise CliError(f"cannot write {args.file}: {exc.strerror}") from None
+    print(f"wrote {len(rows)} parameters to {path} ({args.format})")
+    return 0
+
+
+def _check_against_vehicle(path: str, entries: Sequence[pf.ParamEntry], have: dict[str, Param],
+                           system_id: int) -> None:
+    """CliError for the first line that does not fit the vehicle (no such parameter, another type or
+    component); a file saved from another system id is only noted, as QGroundControl does."""
+    for e in entries:
+        where = f"{path}:{e.line}: {e.name}"
+        if e.name not in have:
+            raise CliError(f"{where}: the vehicle has no such parameter (nothing was set)")
+        if e.component_id is not None and e.component_id != AUTOPILOT_COMPONENT_ID:
+            raise CliError(f"{where}: component {e.component_id}, but these are the autopilot's parameters "
+                           f"(component {AUTOPILOT_COMPONENT_ID}) (nothing was set)")
+        if e.type is not None and e.type != have[e.name].type:
+            raise CliError(f"{where}: type {e.type} in the file, {have[e.name].type} on the vehicle "
+                           f"(nothing was set)")
+        problem = pf.check_value(e.value, have[e.name].type)
+        if problem is not None:
+            raise CliError(f"{where}: {problem} (nothing was set)")
+    others = sorted({e.system_id for e in entries if e.system_id is not None and e.system_id != system_id})
+    if others:
+        _log(f"{path}: saved from system id {', '.join(map(str, others))}; loading into vehicle {system_id}")
+
+
+def _param_load(args: argparse.Namespace, vehicle: Vehicle, loaded: pf.ParamFile) -> int:
+    have = {p.name: p for p in vehicle.params()}
+    _check_against_vehicle(args.file, loaded.entries, have, vehicle.target_system or 0)
+    pending = [e for e in loaded.entries if pf.float32(e.value) != have[e.name].value]
+    unchanged = len(loaded.entries) - len(pending)
+    refused: dict[str, ParamRefused] = {}
+    while pending:  # a value refused while another still blocks it (γ above GMAX) gets another pass
+        left = []
+        for e in pending:
+            try:
+                new = vehicle.set_param(e.name, e.value, have[e.name].type)
+            except ParamRefused as exc:
+                refused[e.name] = exc
+                left.append(e)
+                continue
+            refused.pop(e.name, None)
+            print(f"{e.name} {pf.value_text(have[e.name].value, new.type)} -> {pf.value_text(new.value, new.type)}")
+        if len(left) == len(pending):
+            break
+        pending = left
+    changed = len(loaded.entries) - unchanged - len(refused)
+    summary = (f"{args.file} ({loaded.format}): {len(loaded.entries)} parameters, {changed} changed, "
+               f"{unchanged} already so")
+    if refused:
+        raise Failed(f"{summary}, {len(refused)} refused: " + "; ".join(str(exc) for exc in refused.values()))
+    print(summary)
+    return 0
+
+
+PARAM_ACTIONS: dict[str, Callable[[argparse.Namespace, Vehicle], int]] = {
+    "get": _param_get, "set": _param_set, "list": _param_list, "save": _param_save,
+}
+
+
+def cmd_param(args: argparse.Namespace) -> int:
+    if args.param_command == "load":  # a malformed file fails before the vehicle is touched
+        try:
+            loaded = pf.read_params(args.file)
+        except pf.ParamFileError as exc:
+            raise CliError(f"{exc} (nothing was set)") from None
+        return _with_vehicle(args, lambda vehicle: _param_load(args, vehicle, loaded))
+    if args.param_command in ("get", "set"):
+        problem = pf.check_name(args.name)
+        if problem is not None:
+            raise CliError(problem)
+    return _with_vehicle(args, lambda vehicle: PARAM_ACTIONS[args.param_command](args, vehicle))
 
 
 def _stop_on_sigterm(stop: threading.Event) -> None:
@@ -816,6 +1047,10 @@ def cmd_plot(args: argparse.Namespace) -> int:
 COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "mission": cmd_mission, "upload": cmd_upload, "download": cmd_download, "clear": cmd_clear,
     "fly": cmd_fly, "bridge": cmd_bridge, "watch": cmd_watch, "record": cmd_record, "plot": cmd_plot,
+    "arm": _acked(lambda v: arm_retrying(v, time.monotonic() + ARM_RETRY_WINDOW_S), "armed"), "disarm": cmd_disarm, "takeoff": cmd_takeoff,
+    "land": _acked(Vehicle.land, "landing"), "rtl": _acked(Vehicle.return_to_launch, "returning to launch"),
+    "hold": _acked(lambda v: v.set_mode(*PX4_MODES[HOLD_MODE]), f"holding ({HOLD_MODE})"), "mode": cmd_mode,
+    "param": cmd_param,
 }
 
 

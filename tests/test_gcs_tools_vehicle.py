@@ -670,7 +670,7 @@ def test_octo_gcs_fly_lands_a_mission_that_ends_in_the_air(fake_for_cli, tmp_pat
 # --- arming in `octo-gcs fly`: transient refusals are retried ------------------------------
 
 class ArmingVehicle:
-    """Stands in for Vehicle in gcs_cli.arm_when_armable: refusals to raise, then acceptance."""
+    """Stands in for Vehicle in gcs_cli.arm_retrying: refusals to raise, then acceptance."""
 
     def __init__(self, *refusals: vh.CommandError) -> None:
         self.refusals = list(refusals)
@@ -693,30 +693,30 @@ def _denied(reason: str, result: int = mavlink.MAV_RESULT_DENIED) -> vh.CommandE
 
 def test_an_arm_refused_for_a_transient_reason_is_retried_once_armable_again() -> None:
     v = ArmingVehicle(_denied("Arming denied: no fresh state"), _denied("Arming denied: state invalid"))
-    gcs_cli.arm_when_armable(v, time.monotonic() + 60)
-    assert v.arms == 3 and v.waits == [False, True, True]
+    gcs_cli.arm_retrying(v, time.monotonic() + 60)
+    assert v.arms == 3 and v.waits == [True, True]
 
 
 def test_an_arm_refused_for_a_lasting_reason_is_not_retried() -> None:
     for reason in ("Arming denied: no fresh state, not landed", "Arming denied: mission invalid", "Preflight Fail"):
         v = ArmingVehicle(_denied(reason))
         with pytest.raises(vh.CommandError, match=reason):
-            gcs_cli.arm_when_armable(v, time.monotonic() + 60)
-        assert v.arms == 1 and v.waits == [False]
+            gcs_cli.arm_retrying(v, time.monotonic() + 60)
+        assert v.arms == 1 and v.waits == []
 
 
 def test_transient_arm_refusals_are_tried_a_bounded_number_of_times_and_the_reason_kept() -> None:
     v = ArmingVehicle(*[_denied("Arming denied: no fresh state")] * 10)
     with pytest.raises(vh.CommandError, match="vehicle says: Arming denied: no fresh state"):
-        gcs_cli.arm_when_armable(v, time.monotonic() + 60)
+        gcs_cli.arm_retrying(v, time.monotonic() + 60)
     assert v.arms == gcs_cli.ARM_TRIES
     v = ArmingVehicle(*[_denied("", mavlink.MAV_RESULT_TEMPORARILY_REJECTED)] * 10)
     with pytest.raises(vh.CommandError, match="TEMPORARILY_REJECTED"):
-        gcs_cli.arm_when_armable(v, time.monotonic() + 60)
+        gcs_cli.arm_retrying(v, time.monotonic() + 60)
     assert v.arms == gcs_cli.ARM_TRIES
     v = ArmingVehicle(*[_denied("Arming denied: no fresh state")] * 10)
     with pytest.raises(vh.CommandError):
-        gcs_cli.arm_when_armable(v, time.monotonic() - 1)  # no time left: no retry
+        gcs_cli.arm_retrying(v, time.monotonic() - 1)  # no time left: no retry
     assert v.arms == 1
 
 
@@ -728,3 +728,26 @@ def test_octo_gcs_fly_retries_an_arm_refused_while_the_state_is_not_fresh(fake_f
     err = capsys.readouterr().err
     assert "arming refused (Arming denied: no fresh state): try 2/4 once armable" in err
     assert [m.param1 for m in fake.commands if m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM][:2] == [1, 1]
+
+
+def test_octo_gcs_arm_retries_a_transient_refusal_and_reports_a_lasting_one(fake_for_cli, capsys) -> None:
+    port, start = fake_for_cli
+    fake = start(FakeConfig(arm_result=mavlink.MAV_RESULT_DENIED, arm_refusals=1, reason_after_ack=True,
+                            arm_reason="Arming denied: no fresh state"))
+    assert _cli(port, "arm") == 0 and fake.armed
+    out = capsys.readouterr()
+    assert out.out == "armed\n" and "arming refused (Arming denied: no fresh state): try 2/4" in out.err
+    assert "HEARTBEAT" not in fake.received  # a one-shot verb is no ground station staying connected
+    fake.armed, fake.cfg.arm_refusals, fake.cfg.arm_reason = False, None, "Arming denied: not landed"
+    assert _cli(port, "arm") == 1
+    assert "failed: COMPONENT_ARM_DISARM refused: MAV_RESULT_DENIED; vehicle says: Arming denied: not landed" \
+        in capsys.readouterr().err
+
+
+def test_octo_gcs_disarm_force_sends_the_force_magic(fake_for_cli, capsys) -> None:
+    port, start = fake_for_cli
+    fake = start()
+    assert _cli(port, "disarm") == 0 and _cli(port, "disarm", "--force") == 0
+    assert capsys.readouterr().out == "disarmed\ndisarmed (forced)\n"
+    disarms = [m for m in fake.commands if m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM]
+    assert [(m.param1, m.param2) for m in disarms] == [(0, 0), (0, vh.ARM_MAGIC_FORCE)]
