@@ -302,11 +302,12 @@ def _add_verbs(sub: Any, mav: argparse.ArgumentParser) -> None:
     """The ground verbs: one command each, its COMMAND_ACK (or PARAM_VALUE echo) printed."""
     ack = " Waits for the COMMAND_ACK; a refusal exits 1 with the vehicle's reason."
 
-    def verb(name: str, text: str) -> argparse.ArgumentParser:
-        return sub.add_parser(name, parents=[mav], help=text, description=text[0].upper() + text[1:] + "." + ack)
-    verb("arm", "arm the motors (COMPONENT_ARM_DISARM 1); refused only for a transient reason (no fresh "
-                f"state, state invalid, TEMPORARILY_REJECTED): tried again once armable, {ARM_TRIES} tries "
-                f"within {ARM_RETRY_WINDOW_S:g} s")
+    def verb(name: str, text: str, more: str = "") -> argparse.ArgumentParser:
+        return sub.add_parser(name, parents=[mav], help=text,
+                              description=text[0].upper() + text[1:] + "." + more + ack)
+    verb("arm", "arm the motors (COMPONENT_ARM_DISARM 1)",
+         f" Refused only for a transient reason (no fresh state, state invalid, TEMPORARILY_REJECTED), it "
+         f"is tried again once SYS_STATUS says armable: {ARM_TRIES} tries within {ARM_RETRY_WINDOW_S:g} s.")
     verb("disarm", "disarm the motors (COMPONENT_ARM_DISARM 0)").add_argument(
         "--force", action="store_true",
         help="force (p2 21196): disarm even in the air, where the vehicle falls (default: off)")
@@ -319,7 +320,7 @@ def _add_verbs(sub: Any, mav: argparse.ArgumentParser) -> None:
     p = sub.add_parser("mode", parents=[mav], help="switch flight mode (DO_SET_MODE, PX4 mode names)",
                        description="Switch the flight mode with DO_SET_MODE, PX4 main/sub mode as "
                                    "docs/GCS_LINK.md lists them; the vehicle refuses those it does not fly "
-                                   "(MANUAL, ALTCTL, ACRO, STABILIZED: no sticks)." + ack)
+                                   "(MANUAL, ALTCTL, ACRO, STABILIZED, RATTITUDE: no sticks)." + ack)
     p.add_argument("mode", metavar="NAME", type=_mode_name, help=f"one of {', '.join(PX4_MODES)} (any case)")
 
     param = sub.add_parser("param", help="get, set, list, save or load parameters",

@@ -135,14 +135,15 @@ def parse_params(text: str, source: str = "<text>") -> ParamFile:
 
         def bad(problem: str, n: int = n) -> ParamFileError:
             return ParamFileError(f"{source}:{n}: {problem}")
+        counted = f"{len(fields)} field{'' if len(fields) == 1 else 's'}"
         if fmt is None:
             fmt = {QGC_FIELDS: "qgc", MAVPROXY_FIELDS: "mavproxy"}.get(len(fields))
             if fmt is None:
-                raise bad(f"{len(fields)} fields: neither QGroundControl's 5 (vehicle-id component-id name "
+                raise bad(f"{counted}: neither QGroundControl's 5 (vehicle-id component-id name "
                           f"value type) nor MAVProxy's 2 (NAME VALUE)")
         want = QGC_FIELDS if fmt == "qgc" else MAVPROXY_FIELDS
         if len(fields) != want:
-            raise bad(f"{len(fields)} fields, but this is a {fmt} file ({want} fields per line, as line "
+            raise bad(f"{counted}, but this is a {fmt} file ({want} fields per line, as line "
                       f"{entries[0].line if entries else n} has)")
         if fmt == "qgc":
             sysid, compid, name, value_field, type_field = fields

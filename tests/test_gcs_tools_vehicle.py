@@ -751,3 +751,39 @@ def test_octo_gcs_disarm_force_sends_the_force_magic(fake_for_cli, capsys) -> No
     assert capsys.readouterr().out == "disarmed\ndisarmed (forced)\n"
     disarms = [m for m in fake.commands if m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM]
     assert [(m.param1, m.param2) for m in disarms] == [(0, 0), (0, vh.ARM_MAGIC_FORCE)]
+
+
+VERBS = [["arm"], ["disarm"], ["takeoff"], ["land"], ["rtl"], ["hold"], ["mode"], ["param", "get"], ["param", "set"],
+         ["param", "list"], ["param", "save"], ["param", "load"]]
+
+
+def _subparser(parser: object, names: list[str]) -> object:
+    for name in names:
+        parser = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction").choices[name]
+    return parser
+
+
+@pytest.mark.parametrize("argv", VERBS)
+def test_every_verb_option_states_its_default(argv: list[str]) -> None:
+    parser = _subparser(gcs_cli.build_parser(), argv)
+    options = [a for a in parser._actions if a.option_strings and a.dest != "help"]
+    assert any(a.dest == "connect" for a in options)
+    assert [a.option_strings[0] for a in options if "default" not in (a.help or "")] == []
+
+
+def test_mode_names_are_px4s_and_a_wrong_one_is_refused_before_the_vehicle(capsys) -> None:
+    assert gcs_cli.PX4_MODES["AUTO.LOITER"] == (4, 3) and gcs_cli.PX4_MODES["POSCTL"] == (3, 0)
+    assert gcs_cli.PX4_MODES["AUTO.MISSION"] == (4, 4) and gcs_cli.PX4_MODES["OFFBOARD"] == (6, 0)
+    with pytest.raises(SystemExit) as exit_:
+        gcs_cli.main(["mode", "loiter"])
+    assert exit_.value.code == 2 and "unknown mode 'loiter'; choose from MANUAL" in capsys.readouterr().err
+
+
+def test_a_malformed_parameter_file_is_refused_before_the_vehicle(fake_for_cli, tmp_path, capsys) -> None:
+    port, start = fake_for_cli
+    fake = start()
+    bad = tmp_path / "bad.parm"
+    bad.write_text("MIS_SPEED 1\nMIS_CLIMB_SPD\n")
+    assert _cli(port, "param", "load", str(bad)) == 2
+    assert f"{bad}:2: 1 field, but this is a mavproxy file" in capsys.readouterr().err
+    assert fake.received == []
