@@ -1,15 +1,18 @@
 """A pymavlink ground client for the autopilot: connect, missions, commands, progress.
 
 The protocol state machines (`MissionUpload`, `MissionDownload`, `MissionClear`,
-`CommandTransfer`) take messages and the time and return the messages to send; they own no
-socket, so tests drive them directly. `Vehicle` wires them to a pymavlink connection, sends
+`CommandTransfer`, `ParamList`, `ParamRead`, `ParamSet`) take messages and the time and return
+the messages to send; they own no socket, so tests drive them directly. `Vehicle` wires them to a pymavlink connection, sends
 the ground station's HEARTBEAT at 1 Hz, and bounds every wait with a timeout.
 
 Mission transfers follow the MAVLink mission protocol as MAVSDK does it: MISSION_COUNT ->
 MISSION_REQUEST_INT per item -> MISSION_ITEM_INT -> MISSION_ACK, 0.5 s timeouts, 5 retries
 per step (the count is resent; once items flow the vehicle re-requests what it missed, and a
 repeat of the last item sent asks a vehicle whose final MISSION_ACK was lost for it again).
-Every MAV_MISSION_RESULT and MAV_RESULT other than success raises an exception that names it.
+Every MAV_MISSION_RESULT and MAV_RESULT other than success raises an exception that names it,
+with the vehicle's STATUSTEXT that explains a refusal (`refusal_reason`). Parameters: the list
+by PARAM_REQUEST_LIST with the missing indices read by index, reads by name, sets confirmed by
+an exact PARAM_VALUE echo (another value is a refusal).
 """
 from __future__ import annotations
 
