@@ -583,7 +583,10 @@ def cmd_fly(args: argparse.Namespace) -> int:
         vehicle.listeners.append(progress.tick)
         _print_items(items, sys.stderr)
         _upload(vehicle, items)
-        vehicle.wait_armable(min(ARMABLE_TIMEOUT_S, max(0.1, deadline - time.monotonic())))
+        try:
+            vehicle.wait_armable(min(ARMABLE_TIMEOUT_S, max(0.1, deadline - time.monotonic())))
+        except VehicleTimeout as exc:  # the vehicle decides, and its refusal says why
+            _log(f"{exc}: arming anyway, for the vehicle's own answer")
         arm_retrying(vehicle, deadline)
         armed_by_us = True
         vehicle.wait_armed(True, 5.0)

@@ -42,6 +42,7 @@ class FakeConfig:
     arm_refusals: int | None = None  # refuse only the first N arms with arm_result (None: every one)
     reason_after_ack: bool = False  # the reason's STATUSTEXT follows the ACK, as octo-autopilot sends it
     stale_text: str = ""  # an INFO STATUSTEXT of something else, sent just before a refusal
+    armable: bool = True  # SYS_STATUS says the pre-arm checks pass
     item_time_s: float = 0.15  # how long each mission item "flies"
     disarm_at_item: int | None = None  # disarm when this item starts (a failsafe)
     start_result: int | None = None  # answer MISSION_START / DO_SET_MODE with this instead
@@ -130,7 +131,8 @@ class FakeAutopilot:
                                                     self.custom_mode, mavlink.MAV_STATE_ACTIVE, 3))
         self.send(mavlink.MAVLink_extended_sys_state_message(0, self.landed))
         prearm = mavlink.MAV_SYS_STATUS_PREARM_CHECK  # the pre-arm checks pass: armable
-        self.send(mavlink.MAVLink_sys_status_message(prearm, prearm, prearm, 0, 0, -1, -1, 0, 0, 0, 0, 0, 0))
+        health = prearm if self.cfg.armable else 0
+        self.send(mavlink.MAVLink_sys_status_message(prearm, prearm, health, 0, 0, -1, -1, 0, 0, 0, 0, 0, 0))
         self.send(mavlink.MAVLink_mission_current_message(self.seq, len(self.mission), self.mission_state, 0))
 
     def _request(self, seq: int) -> None:
@@ -787,3 +789,15 @@ def test_a_malformed_parameter_file_is_refused_before_the_vehicle(fake_for_cli, 
     assert _cli(port, "param", "load", str(bad)) == 2
     assert f"{bad}:2: 1 field, but this is a mavproxy file" in capsys.readouterr().err
     assert fake.received == []
+
+
+def test_octo_gcs_fly_arms_a_vehicle_never_armable_anyway_and_reports_its_reason(fake_for_cli, capsys,
+                                                                                monkeypatch) -> None:
+    monkeypatch.setattr(gcs_cli, "ARMABLE_TIMEOUT_S", 0.5)
+    port, start = fake_for_cli
+    start(FakeConfig(armable=False, arm_result=mavlink.MAV_RESULT_DENIED, arm_reason="Arming denied: not landed",
+                     reason_after_ack=True))
+    assert _cli(port, "fly", "step", "--timeout", "20") == 1
+    err = capsys.readouterr().err
+    assert "armable (SYS_STATUS pre-arm checks passed): not within 0.5 s: arming anyway" in err
+    assert "failed: COMPONENT_ARM_DISARM refused: MAV_RESULT_DENIED; vehicle says: Arming denied: not landed" in err
