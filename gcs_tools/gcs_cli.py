@@ -1051,10 +1051,11 @@ def cmd_plot(args: argparse.Namespace) -> int:
 COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "mission": cmd_mission, "upload": cmd_upload, "download": cmd_download, "clear": cmd_clear,
     "fly": cmd_fly, "bridge": cmd_bridge, "watch": cmd_watch, "record": cmd_record, "plot": cmd_plot,
-    "arm": _acked(lambda v: arm_retrying(v, time.monotonic() + ARM_RETRY_WINDOW_S), "armed"), "disarm": cmd_disarm, "takeoff": cmd_takeoff,
-    "land": _acked(Vehicle.land, "landing"), "rtl": _acked(Vehicle.return_to_launch, "returning to launch"),
-    "hold": _acked(lambda v: v.set_mode(*PX4_MODES[HOLD_MODE]), f"holding ({HOLD_MODE})"), "mode": cmd_mode,
-    "param": cmd_param,
+    "arm": _acked(lambda v: arm_retrying(v, time.monotonic() + ARM_RETRY_WINDOW_S), "armed"),
+    "disarm": cmd_disarm, "takeoff": cmd_takeoff, "land": _acked(Vehicle.land, "landing"),
+    "rtl": _acked(Vehicle.return_to_launch, "returning to launch"),
+    "hold": _acked(lambda v: v.set_mode(*PX4_MODES[HOLD_MODE]), f"holding ({HOLD_MODE})"),
+    "mode": cmd_mode, "param": cmd_param,
 }
 
 

@@ -1,9 +1,10 @@
-"""A pymavlink ground client for the autopilot: connect, missions, commands, progress.
+"""A pymavlink ground client for the autopilot: connect, missions, commands, parameters, progress.
 
 The protocol state machines (`MissionUpload`, `MissionDownload`, `MissionClear`,
 `CommandTransfer`, `ParamList`, `ParamRead`, `ParamSet`) take messages and the time and return
-the messages to send; they own no socket, so tests drive them directly. `Vehicle` wires them to a pymavlink connection, sends
-the ground station's HEARTBEAT at 1 Hz, and bounds every wait with a timeout.
+the messages to send; they own no socket, so tests drive them directly. `Vehicle` wires them
+to a pymavlink connection, sends the ground station's HEARTBEAT at 1 Hz (unless told not to),
+and bounds every wait with a timeout.
 
 Mission transfers follow the MAVLink mission protocol as MAVSDK does it: MISSION_COUNT ->
 MISSION_REQUEST_INT per item -> MISSION_ITEM_INT -> MISSION_ACK, 0.5 s timeouts, 5 retries

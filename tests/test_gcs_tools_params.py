@@ -8,9 +8,10 @@ from pymavlink.dialects.v20 import common as mavlink
 from gcs_tools import param_files as pf
 from gcs_tools import vehicle as vh
 
-REAL32, INT32, UINT8 = mavlink.MAV_PARAM_TYPE_REAL32, mavlink.MAV_PARAM_TYPE_INT32, mavlink.MAV_PARAM_TYPE_UINT8
+REAL32, INT32 = mavlink.MAV_PARAM_TYPE_REAL32, mavlink.MAV_PARAM_TYPE_INT32
 PARAMS = [("MIS_SPEED", pf.float32(1.5), REAL32), ("ABS_EPS", pf.float32(0.02), REAL32),
-          ("ABS_LMA_LAM", pf.float32(1e-7), REAL32), ("TINY", pf.float32(3e-30), REAL32), ("SYS_AUTOSTART", 4001.0, INT32), ("NEG", -3.0, INT32)]
+          ("ABS_LMA_LAM", pf.float32(1e-7), REAL32), ("TINY", pf.float32(3e-30), REAL32),
+          ("SYS_AUTOSTART", 4001.0, INT32), ("NEG", -3.0, INT32)]
 QGC_FILE = """# Onboard parameters for Vehicle 1
 #
 # Stack: PX4 Pro
@@ -45,7 +46,8 @@ def test_a_mavproxy_file_is_read_with_its_comments_commas_and_hex() -> None:
     f = pf.parse_params(MAVPROXY_FILE)
     assert f.format == "mavproxy"
     assert [(e.name, e.value, e.type, e.line) for e in f.entries] == [
-        ("MIS_SPEED", 1.5, None, 1), ("ABS_EPS", 0.02, None, 2), ("SR1_HZ", 50.0, None, 4), ("PX4_STYLE", 16.0, None, 5)]
+        ("MIS_SPEED", 1.5, None, 1), ("ABS_EPS", 0.02, None, 2), ("SR1_HZ", 50.0, None, 4),
+        ("PX4_STYLE", 16.0, None, 5)]
 
 
 @pytest.mark.parametrize("fmt", pf.FORMATS)

@@ -118,18 +118,19 @@ def test_param_verbs_get_set_list_save_load(stack, octo, tmp_path) -> None:
     assert f"{raised} (qgc): 3 parameters, 2 changed, 1 already so" in out
     assert octo("param", "get", "ABS_GAM_X")[1] == "ABS_GAM_X 20\n"
 
-    # A malformed or unfitting file changes nothing, not even its good lines.
-    for name, text, problem, status in (
-            ("bad.parm", "MIS_CLIMB_SPD 2\nMIS_DESC_SPD 2\nMIS_SPEED abc\n", ":3: MIS_SPEED: value 'abc' is not a number", 2),
-            ("unknown.parm", "MIS_CLIMB_SPD 2\nNO_SUCH 1\n", ":2: NO_SUCH: the vehicle has no such parameter", 2),
-            ("typed.params", "1\t1\tMIS_CLIMB_SPD\t2\t9\n1\t1\tMIS_DESC_SPD\t2\t6\n", ":2: MIS_DESC_SPD: type 6 "
-             "in the file, 9 on the vehicle", 2),
-            ("camera.params", "1\t1\tMIS_CLIMB_SPD\t2\t9\n1\t100\tMIS_DESC_SPD\t2\t9\n", ":2: MIS_DESC_SPD: "
-             "component 100", 2)):
+    # A malformed or unfitting file changes nothing, not even its good lines (exit 2).
+    for name, text, problem in (
+            ("bad.parm", "MIS_CLIMB_SPD 2\nMIS_DESC_SPD 2\nMIS_SPEED abc\n",
+             ":3: MIS_SPEED: value 'abc' is not a number"),
+            ("unknown.parm", "MIS_CLIMB_SPD 2\nNO_SUCH 1\n", ":2: NO_SUCH: the vehicle has no such parameter"),
+            ("typed.params", "1\t1\tMIS_CLIMB_SPD\t2\t9\n1\t1\tMIS_DESC_SPD\t2\t6\n",
+             ":2: MIS_DESC_SPD: type 6 in the file, 9 on the vehicle"),
+            ("camera.params", "1\t1\tMIS_CLIMB_SPD\t2\t9\n1\t100\tMIS_DESC_SPD\t2\t9\n",
+             ":2: MIS_DESC_SPD: component 100")):
         path = tmp_path / name
         path.write_text(text)
         code, _, err = octo("param", "load", str(path))
-        assert code == status and f"{path}{problem}" in err and "(nothing was set)" in err, err
+        assert code == 2 and f"{path}{problem}" in err and "(nothing was set)" in err, err
         assert octo("param", "get", "MIS_CLIMB_SPD")[1] == "MIS_CLIMB_SPD 1\n", name
 
     # Refused by the vehicle: the others are set, the refusal is reported with its reason, exit 1.
