@@ -1,15 +1,19 @@
-"""A pymavlink ground client for the autopilot: connect, missions, commands, progress.
+"""A pymavlink ground client for the autopilot: connect, missions, commands, parameters, progress.
 
 The protocol state machines (`MissionUpload`, `MissionDownload`, `MissionClear`,
-`CommandTransfer`) take messages and the time and return the messages to send; they own no
-socket, so tests drive them directly. `Vehicle` wires them to a pymavlink connection, sends
-the ground station's HEARTBEAT at 1 Hz, and bounds every wait with a timeout.
+`CommandTransfer`, `ParamList`, `ParamRead`, `ParamSet`) take messages and the time and return
+the messages to send; they own no socket, so tests drive them directly. `Vehicle` wires them
+to a pymavlink connection, sends the ground station's HEARTBEAT at 1 Hz (unless told not to),
+and bounds every wait with a timeout.
 
 Mission transfers follow the MAVLink mission protocol as MAVSDK does it: MISSION_COUNT ->
 MISSION_REQUEST_INT per item -> MISSION_ITEM_INT -> MISSION_ACK, 0.5 s timeouts, 5 retries
 per step (the count is resent; once items flow the vehicle re-requests what it missed, and a
 repeat of the last item sent asks a vehicle whose final MISSION_ACK was lost for it again).
-Every MAV_MISSION_RESULT and MAV_RESULT other than success raises an exception that names it.
+Every MAV_MISSION_RESULT and MAV_RESULT other than success raises an exception that names it,
+with the vehicle's STATUSTEXT that explains a refusal (`refusal_reason`). Parameters: the list
+by PARAM_REQUEST_LIST with the missing indices read by index, reads by name, sets confirmed by
+an exact PARAM_VALUE echo (another value is a refusal).
 """
 from __future__ import annotations
 
@@ -31,6 +35,7 @@ if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # mavutil was imported befor
     mavutil.set_dialect("common")
 
 from gcs_tools.missions import MissionItem, command_name, numbered  # noqa: E402
+from gcs_tools.param_files import float32, value_text  # noqa: E402
 from gcs_tools.telemetry_schema import (  # noqa: E402
     PX4_MAIN_AUTO, PX4_SUB_MISSION, enum_name, mode_name)
 
@@ -46,6 +51,12 @@ COMMAND_IN_PROGRESS_TIMEOUT_S = 10.0
 HEARTBEAT_PERIOD_S = 1.0
 DISARM_GRACE_S = 2.0  # a vehicle that disarms on touchdown may report the last item just after
 ARM_MAGIC_FORCE = 21196
+PARAM_TIMEOUT_S = 0.5
+PARAM_RETRIES = 4
+PARAM_LIST_TIMEOUT_S = 1.0  # no new PARAM_VALUE of a list this long: ask for the missing ones
+PARAM_READ_BATCH = 10  # missing indices asked for per timeout
+REASON_GRACE_S = 0.3  # after a refusal, wait this long for the STATUSTEXT that says why
+REFUSAL_PREFIXES = {mavlink.MAV_CMD_COMPONENT_ARM_DISARM: ("Arming denied", "Disarming denied")}  # PX4's words
 MISSION = mavlink.MAV_MISSION_TYPE_MISSION
 Message = Any
 
@@ -78,6 +89,15 @@ class MissionProtocolError(VehicleError):
     """The vehicle broke the mission protocol (asked for an item that does not exist, acked early)."""
 
 
+class ParamRefused(VehicleError):
+    """PARAM_SET answered with the old value; carries the vehicle's STATUSTEXT reason."""
+
+    def __init__(self, name: str, asked: float, kept: float, reason: str = "") -> None:
+        self.name, self.asked, self.kept, self.reason = name, asked, kept, reason
+        text = f"{name} {value_text(asked)} refused: the vehicle kept {value_text(kept)}"
+        super().__init__(text + (f"; vehicle says: {reason}" if reason else ""))
+
+
 class CommandError(VehicleError):
     """A COMMAND_ACK with a MAV_RESULT other than ACCEPTED; carries the vehicle's STATUSTEXT reason."""
 
@@ -85,6 +105,7 @@ class CommandError(VehicleError):
         self.command = command
         self.result = result
         self.result_name = enum_name("MAV_RESULT", result)
+        self.reason = reason
         text = f"{command_name(command)} refused: {self.result_name}"
         super().__init__(text + (f"; vehicle says: {reason}" if reason else ""))
 
@@ -299,12 +320,14 @@ class MissionClear(Transfer):
 class CommandTransfer(Transfer):
     """COMMAND_LONG -> COMMAND_ACK for the same command; resent with confirmation + 1 on timeout.
 
-    IN_PROGRESS keeps waiting (up to COMMAND_IN_PROGRESS_TIMEOUT_S without resending).
+    IN_PROGRESS keeps waiting (up to COMMAND_IN_PROGRESS_TIMEOUT_S without resending). A refusal
+    raises CommandError without a reason: the STATUSTEXT explaining it may still be on its way
+    (`Vehicle.command` waits for it, see `refusal_reason`).
     """
 
     def __init__(self, command: int, params: Sequence[float], target_system: int,
                  target_component: int = AUTOPILOT_COMPONENT_ID, timeout_s: float = COMMAND_TIMEOUT_S,
-                 retries: int = COMMAND_RETRIES, reason: Callable[[], str] = lambda: "") -> None:
+                 retries: int = COMMAND_RETRIES) -> None:
         super().__init__(target_system, target_component, timeout_s, retries)
         if len(params) > 7:
             raise ValueError(f"a command has at most 7 params, got {len(params)}")
@@ -313,7 +336,6 @@ class CommandTransfer(Transfer):
         self.confirmation = 0
         self.operation = f"command {command_name(command)}"
         self.result: int | None = None
-        self.reason = reason
 
     def _send(self) -> list[Message]:
         return [mavlink.MAVLink_command_long_message(self.target_system, self.target_component, self.command,
@@ -339,8 +361,158 @@ class CommandTransfer(Transfer):
         self.result = msg.result
         self._finish()
         if msg.result != mavlink.MAV_RESULT_ACCEPTED:
-            raise CommandError(self.command, msg.result, self.reason())
+            raise CommandError(self.command, msg.result)
         return []
+
+
+@dataclass(frozen=True)
+class Param:
+    """A parameter as a PARAM_VALUE reports it."""
+
+    name: str
+    value: float
+    type: int
+    index: int
+    count: int
+
+    @classmethod
+    def from_message(cls, msg: Message) -> Param:
+        return cls(param_name(msg.param_id), msg.param_value, msg.param_type, msg.param_index, msg.param_count)
+
+
+def param_name(param_id: str | bytes) -> str:
+    """PARAM_*.param_id as text: up to 16 characters, NUL-terminated only when shorter."""
+    if isinstance(param_id, bytes):
+        param_id = param_id.decode("ascii", "replace")
+    return param_id.split("\x00", 1)[0]
+
+
+class ParamList(Transfer):
+    """PARAM_REQUEST_LIST -> every PARAM_VALUE (param_index of param_count). When they stop coming
+    (timeout_s without a new one), the indices still missing are asked for with PARAM_REQUEST_READ
+    by index, PARAM_READ_BATCH at a time, as QGroundControl does; no first answer: the list is
+    asked for again."""
+
+    operation = "parameter list"
+
+    def __init__(self, target_system: int, target_component: int = AUTOPILOT_COMPONENT_ID,
+                 timeout_s: float = PARAM_LIST_TIMEOUT_S, retries: int = PARAM_RETRIES) -> None:
+        super().__init__(target_system, target_component, timeout_s, retries)
+        self.count: int | None = None
+        self.received: dict[int, Param] = {}
+
+    @property
+    def params(self) -> list[Param]:
+        """What has come, in index order."""
+        return [self.received[i] for i in sorted(self.received)]
+
+    def missing(self) -> list[int]:
+        return [] if self.count is None else [i for i in range(self.count) if i not in self.received]
+
+    def _first(self) -> list[Message]:
+        return [mavlink.MAVLink_param_request_list_message(self.target_system, self.target_component)]
+
+    def _resend(self) -> list[Message]:
+        if self.count is None:
+            return self._first()
+        return [mavlink.MAVLink_param_request_read_message(self.target_system, self.target_component, b"", i)
+                for i in self.missing()[:PARAM_READ_BATCH]]
+
+    def _waiting_for(self) -> str:
+        if self.count is None:
+            return "the first PARAM_VALUE"
+        missing = self.missing()
+        return f"PARAM_VALUE for {len(missing)} of {self.count} parameters (index {missing[0]}, ...)"
+
+    def handle(self, msg: Message, now: float) -> list[Message]:
+        if self.done or msg.get_type() != "PARAM_VALUE":
+            return []
+        p = Param.from_message(msg)
+        if not 0 <= p.index < p.count:
+            return []  # not a list answer (an echo with index -1, as some autopilots send)
+        if p.count != self.count:  # the first answer, or the vehicle's table changed: its count rules
+            self.count = p.count
+            self.received = {i: q for i, q in self.received.items() if i < p.count}
+        if p.index not in self.received:
+            self._progress(now)
+        self.received[p.index] = p
+        if len(self.received) == self.count:
+            self._finish()
+        return []
+
+
+class ParamRead(Transfer):
+    """PARAM_REQUEST_READ by name -> its PARAM_VALUE."""
+
+    def __init__(self, name: str, target_system: int, target_component: int = AUTOPILOT_COMPONENT_ID,
+                 timeout_s: float = PARAM_TIMEOUT_S, retries: int = PARAM_RETRIES) -> None:
+        super().__init__(target_system, target_component, timeout_s, retries)
+        self.name = name
+        self.operation = f"parameter read {name}"
+        self.param: Param | None = None
+
+    def _first(self) -> list[Message]:
+        return [mavlink.MAVLink_param_request_read_message(self.target_system, self.target_component,
+                                                           self.name.encode(), -1)]
+
+    _resend = _first
+
+    def _waiting_for(self) -> str:
+        return f"PARAM_VALUE {self.name} (does the vehicle have such a parameter?)"
+
+    def handle(self, msg: Message, now: float) -> list[Message]:
+        if self.done or msg.get_type() != "PARAM_VALUE" or param_name(msg.param_id) != self.name:
+            return []
+        self.param = Param.from_message(msg)
+        self._finish()
+        return []
+
+
+class ParamSet(Transfer):
+    """PARAM_SET -> the PARAM_VALUE echo of that name. An echo with another value is a refusal
+    (ParamRefused: the vehicle kept its value); values go as float32, compared exactly."""
+
+    def __init__(self, name: str, value: float, param_type: int, target_system: int,
+                 target_component: int = AUTOPILOT_COMPONENT_ID, timeout_s: float = PARAM_TIMEOUT_S,
+                 retries: int = PARAM_RETRIES) -> None:
+        super().__init__(target_system, target_component, timeout_s, retries)
+        self.name = name
+        self.value = float32(value)
+        self.param_type = param_type
+        self.operation = f"parameter set {name}"
+        self.param: Param | None = None
+
+    def _first(self) -> list[Message]:
+        return [mavlink.MAVLink_param_set_message(self.target_system, self.target_component, self.name.encode(),
+                                                  self.value, self.param_type)]
+
+    _resend = _first
+
+    def _waiting_for(self) -> str:
+        return f"PARAM_VALUE {self.name} (the echo of PARAM_SET)"
+
+    def handle(self, msg: Message, now: float) -> list[Message]:
+        if self.done or msg.get_type() != "PARAM_VALUE" or param_name(msg.param_id) != self.name:
+            return []
+        self.param = Param.from_message(msg)
+        self._finish()
+        if self.param.value != self.value:
+            raise ParamRefused(self.name, self.value, self.param.value)
+        return []
+
+
+def refusal_reason(texts: Iterable[tuple[float, int, str]], since: float, until: float,
+                   prefixes: Sequence[str] = ()) -> str:
+    """The STATUSTEXT that explains a refusal, from (time, severity, text) received in [since, until]:
+    the latest starting with one of `prefixes` (the refusal's own words, e.g. "Arming denied"),
+    else the latest of severity WARNING or worse; "" when none. Older or milder texts that
+    happen to arrive meanwhile ("Mission accepted: 2 items") are not the reason."""
+    window = [(severity, text) for t, severity, text in texts if since <= t <= until]
+    own = [text for _, text in window if text.startswith(tuple(prefixes))] if prefixes else []
+    if own:
+        return own[-1]
+    serious = [text for severity, text in window if severity <= mavlink.MAV_SEVERITY_WARNING]
+    return serious[-1] if serious else ""
 
 
 # --- The client ----------------------------------------------------------------------------
@@ -585,15 +757,27 @@ class Vehicle:
                 self.send(m)
         return transfer
 
-    def _reason_since(self, start: float) -> Callable[[], str]:
-        return lambda: "; ".join(text for t, _, text in self.state.statustext if t >= start)
+    def _reason(self, since: float, prefixes: Sequence[str] = ()) -> str:
+        """The STATUSTEXT explaining a refusal just received: the autopilot sends it with (or just
+        after) the refusal, so wait up to REASON_GRACE_S for it (less once one has come)."""
+        deadline = time.monotonic() + REASON_GRACE_S
+        while True:
+            now = time.monotonic()
+            reason = refusal_reason(self.state.statustext, since, now, prefixes)
+            if (reason and (not prefixes or reason.startswith(tuple(prefixes)))) or now >= deadline:
+                return reason
+            self.poll(deadline - now)
 
     def command(self, command: int, *params: float, timeout_s: float = COMMAND_TIMEOUT_S,
                 retries: int = COMMAND_RETRIES) -> None:
-        """Send COMMAND_LONG until its COMMAND_ACK; raises CommandError unless ACCEPTED."""
-        t = CommandTransfer(command, params, self._target(), timeout_s=timeout_s, retries=retries,
-                            reason=self._reason_since(time.monotonic()))
-        self.run(t)
+        """Send COMMAND_LONG until its COMMAND_ACK; raises CommandError unless ACCEPTED, with the
+        vehicle's STATUSTEXT that explains the refusal."""
+        sent = time.monotonic()
+        try:
+            self.run(CommandTransfer(command, params, self._target(), timeout_s=timeout_s, retries=retries))
+        except CommandError as exc:
+            reason = self._reason(sent, REFUSAL_PREFIXES.get(command, ()))
+            raise CommandError(exc.command, exc.result, reason) from None
 
     def arm(self) -> None:
         self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
@@ -627,6 +811,37 @@ class Vehicle:
 
     def request_message(self, message_id: int) -> None:
         self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, message_id)
+
+    def takeoff(self, altitude_m: float = math.nan) -> None:
+        """NAV_TAKEOFF to altitude_m above home in p7 (NaN: the vehicle's MIS_TKO_ALT), yaw kept."""
+        nan = math.nan
+        self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, altitude_m)
+
+    def return_to_launch(self) -> None:
+        self.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)
+
+    def params(self) -> list[Param]:
+        """Every parameter (PARAM_REQUEST_LIST, missing ones read by index), in index order."""
+        t = ParamList(self._target())
+        self.run(t)
+        return t.params
+
+    def param(self, name: str) -> Param:
+        t = ParamRead(name, self._target())
+        self.run(t)
+        assert t.param is not None
+        return t.param
+
+    def set_param(self, name: str, value: float, param_type: int = mavlink.MAV_PARAM_TYPE_REAL32) -> Param:
+        """PARAM_SET until the echo; ParamRefused (with the vehicle's STATUSTEXT) if it kept its value."""
+        sent = time.monotonic()
+        t = ParamSet(name, value, param_type, self._target())
+        try:
+            self.run(t)
+        except ParamRefused as exc:
+            raise ParamRefused(exc.name, exc.asked, exc.kept, self._reason(sent, (name,))) from None
+        assert t.param is not None
+        return t.param
 
     def upload_mission(self, items: Iterable[MissionItem],
                        progress: Callable[[int, int], None] | None = None) -> MissionUpload:
@@ -697,8 +912,11 @@ class Vehicle:
         self.wait_for(lambda _m: self.state.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND, timeout,
                       "landed (EXTENDED_SYS_STATE ON_GROUND)")
 
-    def wait_armable(self, timeout: float) -> None:
-        """Wait until SYS_STATUS says the pre-arm checks pass (health bit 0x10000000)."""
+    def wait_armable(self, timeout: float, fresh: bool = False) -> None:
+        """Wait until SYS_STATUS says the pre-arm checks pass (health bit 0x10000000); with `fresh`,
+        a SYS_STATUS received from now on must say so (the last one may predate a refusal)."""
+        if fresh:
+            self.state.armable = False
         self.wait_for(lambda _m: self.state.armable, timeout, "armable (SYS_STATUS pre-arm checks passed)")
 
     def wait_armed(self, armed: bool, timeout: float) -> None:

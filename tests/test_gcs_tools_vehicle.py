@@ -39,6 +39,10 @@ class FakeConfig:
     ignore_commands: int = 0  # ignore the first N COMMAND_LONGs (as if lost)
     arm_result: int = mavlink.MAV_RESULT_ACCEPTED
     arm_reason: str = ""
+    arm_refusals: int | None = None  # refuse only the first N arms with arm_result (None: every one)
+    reason_after_ack: bool = False  # the reason's STATUSTEXT follows the ACK, as octo-autopilot sends it
+    stale_text: str = ""  # an INFO STATUSTEXT of something else, sent just before a refusal
+    armable: bool = True  # SYS_STATUS says the pre-arm checks pass
     item_time_s: float = 0.15  # how long each mission item "flies"
     disarm_at_item: int | None = None  # disarm when this item starts (a failsafe)
     start_result: int | None = None  # answer MISSION_START / DO_SET_MODE with this instead
@@ -127,7 +131,8 @@ class FakeAutopilot:
                                                     self.custom_mode, mavlink.MAV_STATE_ACTIVE, 3))
         self.send(mavlink.MAVLink_extended_sys_state_message(0, self.landed))
         prearm = mavlink.MAV_SYS_STATUS_PREARM_CHECK  # the pre-arm checks pass: armable
-        self.send(mavlink.MAVLink_sys_status_message(prearm, prearm, prearm, 0, 0, -1, -1, 0, 0, 0, 0, 0, 0))
+        health = prearm if self.cfg.armable else 0
+        self.send(mavlink.MAVLink_sys_status_message(prearm, prearm, health, 0, 0, -1, -1, 0, 0, 0, 0, 0, 0))
         self.send(mavlink.MAVLink_mission_current_message(self.seq, len(self.mission), self.mission_state, 0))
 
     def _request(self, seq: int) -> None:
@@ -141,6 +146,9 @@ class FakeAutopilot:
 
     def _command_ack(self, command: int, result: int) -> None:
         self.send(mavlink.MAVLink_command_ack_message(command, result, 0, 0, self.peer_sys, self.peer_comp))
+
+    def _statustext(self, severity: int, text: str) -> None:
+        self.send(mavlink.MAVLink_statustext_message(severity, text.encode(), 0, 0))
 
     def _handle(self, msg: object) -> None:
         kind = msg.get_type()
@@ -199,11 +207,17 @@ class FakeAutopilot:
             self.cfg.ignore_commands -= 1
             return
         if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            if msg.param1 == 1 and self.cfg.arm_result != mavlink.MAV_RESULT_ACCEPTED:
-                if self.cfg.arm_reason:
-                    self.send(mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_CRITICAL,
-                                                                 self.cfg.arm_reason.encode(), 0, 0))
-                self._command_ack(c, self.cfg.arm_result)
+            cfg = self.cfg
+            if msg.param1 == 1 and cfg.arm_result != mavlink.MAV_RESULT_ACCEPTED and cfg.arm_refusals != 0:
+                if cfg.arm_refusals is not None:
+                    cfg.arm_refusals -= 1
+                if cfg.stale_text:
+                    self._statustext(mavlink.MAV_SEVERITY_INFO, cfg.stale_text)
+                if cfg.arm_reason and not cfg.reason_after_ack:
+                    self._statustext(mavlink.MAV_SEVERITY_CRITICAL, cfg.arm_reason)
+                self._command_ack(c, cfg.arm_result)
+                if cfg.arm_reason and cfg.reason_after_ack:
+                    self._statustext(mavlink.MAV_SEVERITY_CRITICAL, cfg.arm_reason)
                 return
             self.armed = msg.param1 == 1
             self._command_ack(c, mavlink.MAV_RESULT_ACCEPTED)
@@ -358,6 +372,31 @@ def test_commands_ack_and_refusals_carry_the_reason(link) -> None:
     vehicle.land()
     vehicle.disarm()
     vehicle.wait_armed(False, 2.0)
+
+
+def test_a_refusal_reports_its_own_statustext_not_one_that_arrived_meanwhile(link) -> None:
+    vehicle, start = link
+    start(FakeConfig(arm_result=mavlink.MAV_RESULT_DENIED, arm_reason="Arming denied: no fresh state",
+                     reason_after_ack=True, stale_text="Mission accepted: 2 items"))
+    with pytest.raises(vh.CommandError) as err:
+        vehicle.arm()
+    assert err.value.reason == "Arming denied: no fresh state"
+    assert str(err.value).endswith("vehicle says: Arming denied: no fresh state")
+
+
+def test_refusal_reason_picks_the_commands_own_text_within_the_window() -> None:
+    warn, crit, info = mavlink.MAV_SEVERITY_WARNING, mavlink.MAV_SEVERITY_CRITICAL, mavlink.MAV_SEVERITY_INFO
+    arming = ("Arming denied", "Disarming denied")
+    texts = [(0.5, crit, "Arming denied: not landed"),  # before the send: another command's
+             (1.01, info, "Mission accepted: 2 items"),  # arrived late, says nothing about this command
+             (1.02, crit, "Failsafe: something"),
+             (1.03, crit, "Arming denied: no fresh state"),
+             (9.0, crit, "Arming denied: later")]  # after the window
+    assert vh.refusal_reason(texts, 1.0, 1.5, arming) == "Arming denied: no fresh state"
+    assert vh.refusal_reason(texts, 1.0, 1.5) == "Arming denied: no fresh state"  # the latest serious one
+    assert vh.refusal_reason(texts[:3], 1.0, 1.5, arming) == "Failsafe: something"  # no own words: serious
+    assert vh.refusal_reason(texts[:2], 1.0, 1.5, arming) == ""  # INFO explains no refusal
+    assert vh.refusal_reason([(1.1, warn, "Takeoff denied: disarmed")], 1.0, 1.5) == "Takeoff denied: disarmed"
 
 
 def test_commands_are_resent_until_acked(link) -> None:
@@ -628,3 +667,137 @@ def test_octo_gcs_fly_lands_a_mission_that_ends_in_the_air(fake_for_cli, tmp_pat
     assert _cli(port, "fly", str(path), "--timeout", "20") == 0
     assert "commanded NAV_LAND (the mission ends in the air)" in capsys.readouterr().err
     assert [m.command for m in fake.commands].count(mavlink.MAV_CMD_NAV_LAND) >= 1
+
+
+# --- arming in `octo-gcs fly`: transient refusals are retried ------------------------------
+
+class ArmingVehicle:
+    """Stands in for Vehicle in gcs_cli.arm_retrying: refusals to raise, then acceptance."""
+
+    def __init__(self, *refusals: vh.CommandError) -> None:
+        self.refusals = list(refusals)
+        self.arms = 0
+        self.waits: list[bool] = []  # the `fresh` of each wait_armable
+
+    def wait_armable(self, timeout: float, fresh: bool = False) -> None:
+        assert timeout > 0
+        self.waits.append(fresh)
+
+    def arm(self) -> None:
+        self.arms += 1
+        if self.refusals:
+            raise self.refusals.pop(0)
+
+
+def _denied(reason: str, result: int = mavlink.MAV_RESULT_DENIED) -> vh.CommandError:
+    return vh.CommandError(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, result, reason)
+
+
+def test_an_arm_refused_for_a_transient_reason_is_retried_once_armable_again() -> None:
+    v = ArmingVehicle(_denied("Arming denied: no fresh state"), _denied("Arming denied: state invalid"))
+    gcs_cli.arm_retrying(v, time.monotonic() + 60)
+    assert v.arms == 3 and v.waits == [True, True]
+
+
+def test_an_arm_refused_for_a_lasting_reason_is_not_retried() -> None:
+    for reason in ("Arming denied: no fresh state, not landed", "Arming denied: mission invalid", "Preflight Fail"):
+        v = ArmingVehicle(_denied(reason))
+        with pytest.raises(vh.CommandError, match=reason):
+            gcs_cli.arm_retrying(v, time.monotonic() + 60)
+        assert v.arms == 1 and v.waits == []
+
+
+def test_transient_arm_refusals_are_tried_a_bounded_number_of_times_and_the_reason_kept() -> None:
+    v = ArmingVehicle(*[_denied("Arming denied: no fresh state")] * 10)
+    with pytest.raises(vh.CommandError, match="vehicle says: Arming denied: no fresh state"):
+        gcs_cli.arm_retrying(v, time.monotonic() + 60)
+    assert v.arms == gcs_cli.ARM_TRIES
+    v = ArmingVehicle(*[_denied("", mavlink.MAV_RESULT_TEMPORARILY_REJECTED)] * 10)
+    with pytest.raises(vh.CommandError, match="TEMPORARILY_REJECTED"):
+        gcs_cli.arm_retrying(v, time.monotonic() + 60)
+    assert v.arms == gcs_cli.ARM_TRIES
+    v = ArmingVehicle(*[_denied("Arming denied: no fresh state")] * 10)
+    with pytest.raises(vh.CommandError):
+        gcs_cli.arm_retrying(v, time.monotonic() - 1)  # no time left: no retry
+    assert v.arms == 1
+
+
+def test_octo_gcs_fly_retries_an_arm_refused_while_the_state_is_not_fresh(fake_for_cli, capsys) -> None:
+    port, start = fake_for_cli
+    fake = start(FakeConfig(arm_result=mavlink.MAV_RESULT_DENIED, arm_refusals=1, reason_after_ack=True,
+                            arm_reason="Arming denied: no fresh state", stale_text="Mission accepted: 2 items"))
+    assert _cli(port, "fly", "step", "--timeout", "20") == 0
+    err = capsys.readouterr().err
+    assert "arming refused (Arming denied: no fresh state): try 2/4 once armable" in err
+    assert [m.param1 for m in fake.commands if m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM][:2] == [1, 1]
+
+
+def test_octo_gcs_arm_retries_a_transient_refusal_and_reports_a_lasting_one(fake_for_cli, capsys) -> None:
+    port, start = fake_for_cli
+    fake = start(FakeConfig(arm_result=mavlink.MAV_RESULT_DENIED, arm_refusals=1, reason_after_ack=True,
+                            arm_reason="Arming denied: no fresh state"))
+    assert _cli(port, "arm") == 0 and fake.armed
+    out = capsys.readouterr()
+    assert out.out == "armed\n" and "arming refused (Arming denied: no fresh state): try 2/4" in out.err
+    assert "HEARTBEAT" not in fake.received  # a one-shot verb is no ground station staying connected
+    fake.armed, fake.cfg.arm_refusals, fake.cfg.arm_reason = False, None, "Arming denied: not landed"
+    assert _cli(port, "arm") == 1
+    assert "failed: COMPONENT_ARM_DISARM refused: MAV_RESULT_DENIED; vehicle says: Arming denied: not landed" \
+        in capsys.readouterr().err
+
+
+def test_octo_gcs_disarm_force_sends_the_force_magic(fake_for_cli, capsys) -> None:
+    port, start = fake_for_cli
+    fake = start()
+    assert _cli(port, "disarm") == 0 and _cli(port, "disarm", "--force") == 0
+    assert capsys.readouterr().out == "disarmed\ndisarmed (forced)\n"
+    disarms = [m for m in fake.commands if m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM]
+    assert [(m.param1, m.param2) for m in disarms] == [(0, 0), (0, vh.ARM_MAGIC_FORCE)]
+
+
+VERBS = [["arm"], ["disarm"], ["takeoff"], ["land"], ["rtl"], ["hold"], ["mode"], ["param", "get"], ["param", "set"],
+         ["param", "list"], ["param", "save"], ["param", "load"]]
+
+
+def _subparser(parser: object, names: list[str]) -> object:
+    for name in names:
+        parser = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction").choices[name]
+    return parser
+
+
+@pytest.mark.parametrize("argv", VERBS)
+def test_every_verb_option_states_its_default(argv: list[str]) -> None:
+    parser = _subparser(gcs_cli.build_parser(), argv)
+    options = [a for a in parser._actions if a.option_strings and a.dest != "help"]
+    assert any(a.dest == "connect" for a in options)
+    assert [a.option_strings[0] for a in options if "default" not in (a.help or "")] == []
+
+
+def test_mode_names_are_px4s_and_a_wrong_one_is_refused_before_the_vehicle(capsys) -> None:
+    assert gcs_cli.PX4_MODES["AUTO.LOITER"] == (4, 3) and gcs_cli.PX4_MODES["POSCTL"] == (3, 0)
+    assert gcs_cli.PX4_MODES["AUTO.MISSION"] == (4, 4) and gcs_cli.PX4_MODES["OFFBOARD"] == (6, 0)
+    with pytest.raises(SystemExit) as exit_:
+        gcs_cli.main(["mode", "loiter"])
+    assert exit_.value.code == 2 and "unknown mode 'loiter'; choose from MANUAL" in capsys.readouterr().err
+
+
+def test_a_malformed_parameter_file_is_refused_before_the_vehicle(fake_for_cli, tmp_path, capsys) -> None:
+    port, start = fake_for_cli
+    fake = start()
+    bad = tmp_path / "bad.parm"
+    bad.write_text("MIS_SPEED 1\nMIS_CLIMB_SPD\n")
+    assert _cli(port, "param", "load", str(bad)) == 2
+    assert f"{bad}:2: 1 field, but this is a mavproxy file" in capsys.readouterr().err
+    assert fake.received == []
+
+
+def test_octo_gcs_fly_arms_a_vehicle_never_armable_anyway_and_reports_its_reason(fake_for_cli, capsys,
+                                                                                monkeypatch) -> None:
+    monkeypatch.setattr(gcs_cli, "ARMABLE_TIMEOUT_S", 0.5)
+    port, start = fake_for_cli
+    start(FakeConfig(armable=False, arm_result=mavlink.MAV_RESULT_DENIED, arm_reason="Arming denied: not landed",
+                     reason_after_ack=True))
+    assert _cli(port, "fly", "step", "--timeout", "20") == 1
+    err = capsys.readouterr().err
+    assert "armable (SYS_STATUS pre-arm checks passed): not within 0.5 s: arming anyway" in err
+    assert "failed: COMPONENT_ARM_DISARM refused: MAV_RESULT_DENIED; vehicle says: Arming denied: not landed" in err
