@@ -68,13 +68,10 @@ _CONTROL = (M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | M.MAV_SYS_STATUS_SENS
             | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
 
 
-LOOP_WINDOW_TICKS = 5000
-
-
 def loop_timing(stats: LoopStats) -> dict[str, float]:
     """NAMED_VALUE_FLOAT values of the loop: p99 period error and compute time (ms) over the last
-    LOOP_WINDOW_TICKS ticks, overruns and failsafe ticks since the start."""
-    period_p99, compute_p99 = stats.recent_p99_ms(LOOP_WINDOW_TICKS)
+    RECENT_WINDOW_TICKS ticks (autopilot.loop_stats), overruns and failsafe ticks since the start."""
+    period_p99, compute_p99 = stats.recent_p99_ms()
     return {"LOOP_P99": period_p99, "LOOP_CMP": compute_p99, "LOOP_OVR": float(stats.overruns),
             "LOOP_FS": float(stats.failsafe_ticks)}
 
