@@ -22,6 +22,7 @@ rehearsal tells the line's delays from the host's.
 """
 from __future__ import annotations
 
+import copy
 import os
 import random
 import select
@@ -30,6 +31,8 @@ import time
 import tty
 from collections import deque
 from dataclasses import dataclass, field, replace
+
+from autopilot.loop_stats import LogHistogram
 
 MAVLINK1_MAGIC, MAVLINK2_MAGIC = 0xFE, 0xFD
 _SIGNED = 0x01
@@ -106,7 +109,7 @@ class DirectionStats:
     delay_sum_s: float = 0.0
     max_late_s: float = 0.0
     late_sum_s: float = 0.0
-    delays_s: list = field(default_factory=list, repr=False)  # per delivered frame
+    delays: LogHistogram = field(default_factory=LogHistogram, repr=False)  # per delivered frame, fixed memory
 
     @property
     def delivered(self) -> int:
@@ -121,14 +124,12 @@ class DirectionStats:
         return self.late_sum_s / self.delivered if self.delivered else 0.0
 
     def delay_percentile_s(self, q: float) -> float:
-        if not self.delays_s:
-            return 0.0
-        d = sorted(self.delays_s)
-        return d[min(len(d) - 1, int(round(q / 100.0 * (len(d) - 1))))]
+        """The q-th percentile of the delivered frames' delays, within LogHistogram's relative error."""
+        return self.delays.quantile(q / 100.0)
 
     def snapshot(self) -> "DirectionStats":
         """A copy as of now (the line thread keeps counting in this one)."""
-        return replace(self, delays_s=list(self.delays_s))
+        return replace(self, delays=copy.deepcopy(self.delays))
 
     def as_dict(self) -> dict:
         """Counts and delays (seconds), for a report."""
@@ -182,7 +183,7 @@ class _Direction:
             st.delay_sum_s += delay
             st.max_late_s = max(st.max_late_s, late)
             st.late_sum_s += late
-            st.delays_s.append(delay)
+            st.delays.add(delay)
         self.stats.bytes_out += len(out)
         return bytes(out)
 

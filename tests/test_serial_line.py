@@ -2,14 +2,19 @@
 from __future__ import annotations
 
 import os
+import random
 import select
 import time
+import tracemalloc
+
+import numpy as np
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.link_budget import FIT_UTILISATION, frame_bytes, max_fitting_rate, simulator_link
-from sitl.serial_line import FrameSplitter, LineModel, SerialLineEmulator
+from autopilot.loop_stats import HIST_RELATIVE_ERROR
+from sitl.serial_line import FrameSplitter, LineModel, SerialLineEmulator, _Direction
 
 
 def frames(n: int) -> list[bytes]:
@@ -83,6 +88,42 @@ def test_loss_drops_whole_frames_at_the_given_rate() -> None:
     lost = line.a_to_b.stats.frames_lost
     assert len(parsed) == 500 - lost
     assert 60 <= lost <= 140  # 20 % of 500, generously
+
+
+def test_delay_statistics_match_the_delays_in_fixed_memory() -> None:
+    """Percentiles of the delivered frames' delays within the histogram's error, and a long
+    rehearsal keeps no per-frame list (it kept one float per frame)."""
+    direction = _Direction(LineModel(loss=0.0), random.Random(5))
+    frame = frames(1)[0]
+    rng = random.Random(6)
+    sent: list[float] = []
+    delays = np.empty(65_000)  # allocated before the count starts
+    got = [0]
+
+    def run(n: int, start: int) -> None:
+        for k in range(start, start + n):
+            direction.accept(frame, k * 2e-3)  # a frame takes 1.4 ms on the line
+            sent.append(k * 2e-3)
+            now = k * 2e-3 + rng.uniform(0.0, 0.02)
+            for _ in range(len(direction.due(now)) // len(frame)):
+                delays[got[0]] = now - sent.pop(0)
+                got[0] += 1
+
+    run(5_000, 0)
+    tracemalloc.start()
+    try:
+        before = tracemalloc.get_traced_memory()[0]
+        run(60_000, 5_000)
+        kept = tracemalloc.get_traced_memory()[0] - before
+    finally:
+        tracemalloc.stop()
+    stats = direction.stats
+    delays = delays[:got[0]]
+    for q in (50, 99):
+        exact = np.percentile(delays, q, method="lower")
+        assert abs(stats.delay_percentile_s(q) - exact) <= HIST_RELATIVE_ERROR * (1 + 1e-9) * exact
+    assert stats.max_delay_s == delays.max()
+    assert kept < 64 * 1024, kept
 
 
 def test_line_model_rejects_nonsense() -> None:
