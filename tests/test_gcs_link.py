@@ -9,7 +9,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.gcs.link import EndpointConfig, GcsLink, default_endpoints, parse_endpoint
+from autopilot.gcs.link import BURST, QUEUE_MAX, EndpointConfig, GcsLink, default_endpoints, parse_endpoint
 from autopilot.gcs.mission import MAV_CMD_OCTO_CIRCLE
 from autopilot.gcs.telemetry import loop_timing
 from autopilot.loop_stats import LoopStats
@@ -156,6 +156,18 @@ def test_mission_flown_through_the_link(rig) -> None:
     assert any(m.seq == 1 for m in current) and current[-1].mission_state == M.MISSION_STATE_COMPLETE
     texts = [m.text for m in client.got if m.get_type() == "STATUSTEXT"]
     assert "Mission complete" in texts and "Disarmed (landed)" in texts
+
+
+def test_a_flood_of_parameter_list_requests_queues_at_most_queue_max(rig) -> None:
+    v, link, client, port = rig
+    request = M.MAVLink_param_request_list_message(1, 1)
+    for _ in range(3):
+        for _ in range(30):  # 30 lists of 57 parameters a poll, 20 answers sent
+            client.send(request, port)
+        link.poll()
+    queue = link.endpoints["ep0"].queue
+    assert len(queue) == QUEUE_MAX - BURST  # full, then one burst sent
+    assert queue[-1].param_index == len(link.params.table) - 1  # the newest kept
 
 
 def test_loop_timing_values_over_a_window() -> None:

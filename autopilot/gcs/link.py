@@ -44,6 +44,7 @@ MAX_INSTANCE = 200  # --instance N: system id 1 + N, every port + N but the grou
 MAX_DATAGRAMS_PER_POLL = 64
 MAX_DATAGRAM = 1472  # bytes: one Ethernet MTU of UDP payload
 BURST = 20
+QUEUE_MAX = 1024  # messages queued per endpoint (18 parameter lists): beyond, the oldest go
 _TARGETED = frozenset((  # messages with target_system and target_component, not commands
     "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST", "MISSION_REQUEST_INT",
     "MISSION_REQUEST", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT", "MISSION_ACK", "PARAM_REQUEST_LIST",
@@ -102,7 +103,8 @@ class UdpEndpoint:
         self.remote: tuple[str, int] = (cfg.remote_host, cfg.remote_port)
         self.peer: tuple[str, int] | None = None
         self.codec = new_codec(sysid, compid)
-        self.queue: deque[mavlink.MAVLink_message] = deque()
+        self.queue: deque[mavlink.MAVLink_message] = deque(maxlen=QUEUE_MAX)  # a flood of requests drops
+        # the oldest answers (a ground station asks again for the parameters it missed), never grows
         self._pending: list[bytearray] = []
         self.sent = 0
         self.received = 0
