@@ -64,7 +64,7 @@ class LogHistogram:
         self._gamma = (1.0 + relative_error) / (1.0 - relative_error)
         self._inv_lo = 1.0 / lo
         self._inv_log_gamma = 1.0 / math.log(self._gamma)
-        self._top = int(math.ceil(math.log(hi / lo) * self._inv_log_gamma)) + 1  # the bin of values >= hi
+        self._top = math.ceil(math.log(hi / lo) * self._inv_log_gamma) + 1  # the bin of values >= hi
         self._bins = [0] * (self._top + 1)
         self.count = 0
         self.total = 0.0
@@ -94,7 +94,7 @@ class LogHistogram:
         """The q-quantile (0 <= q <= 1); 0.0 before any value."""
         if not self.count:
             return 0.0
-        rank = int(math.floor(q * (self.count - 1)))
+        rank = math.floor(q * (self.count - 1))
         i = int(np.searchsorted(np.cumsum(self._bins), rank, side="right"))
         if i == 0:
             return self.min

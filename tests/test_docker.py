@@ -98,7 +98,8 @@ def ignored(path: str, patterns: list[str]) -> bool:
 def test_dockerignore_keeps_the_venv_runs_and_caches_out_and_what_the_image_copies_in() -> None:
     patterns = dockerignore()
     for junk in (".venv/bin/python", "runs/demo-circle/metrics.json", ".git/HEAD", "ruff-0.17.7-py3-none-any.whl",
-                 "autopilot/__pycache__/absmc.cpython-311.pyc", ".pytest_cache/v/cache", "octo_absmc_sitl.egg-info/PKG-INFO"):
+                 "autopilot/__pycache__/absmc.cpython-311.pyc", ".pytest_cache/v/cache",
+                 "octo_absmc_sitl.egg-info/PKG-INFO"):
         assert ignored(junk, patterns), junk
     copied = [src for line in (DOCKER / "Dockerfile").read_text().splitlines() if line.startswith("COPY ")
               for src in line.split()[1:-1]]

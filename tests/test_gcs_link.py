@@ -159,7 +159,7 @@ def test_mission_flown_through_the_link(rig) -> None:
 
 
 def test_a_flood_of_parameter_list_requests_queues_at_most_queue_max(rig) -> None:
-    v, link, client, port = rig
+    _, link, client, port = rig
     request = M.MAVLink_param_request_list_message(1, 1)
     for _ in range(3):
         for _ in range(30):  # 30 lists of 57 parameters a poll, 20 answers sent

@@ -8,12 +8,11 @@ import time
 import tracemalloc
 
 import numpy as np
-
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.link_budget import FIT_UTILISATION, frame_bytes, max_fitting_rate, simulator_link
 from autopilot.loop_stats import HIST_RELATIVE_ERROR
+from sitl.link_budget import FIT_UTILISATION, frame_bytes, max_fitting_rate, simulator_link
 from sitl.serial_line import FrameSplitter, LineModel, SerialLineEmulator, _Direction
 
 
