@@ -122,11 +122,11 @@ def test_every_message_type_with_odd_values_is_handled_without_error(seed: int) 
             v.run(1.0)
         assert handled > 2500
         assert_finite(v)
-        before = len(link.commands.acks)
+        before = link.commands.ack_count
         link.dispatch(M.MAVLink_command_long_message(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
                                                      M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0),
                       GCS, time.monotonic() + 10.0)
-        assert link.commands.acks[before:] == [(M.MAV_CMD_REQUEST_MESSAGE, M.MAV_RESULT_ACCEPTED)]  # still serving
+        assert link.commands.acks_since(before) == [(M.MAV_CMD_REQUEST_MESSAGE, M.MAV_RESULT_ACCEPTED)]  # still serving
     finally:
         link.close()
 
@@ -222,9 +222,9 @@ def _command(command: int, params: tuple[float, ...], long: bool) -> mavlink.MAV
 
 
 def _acks(link: GcsLink, msg: mavlink.MAVLink_message, now: float) -> list[tuple[int, int]]:
-    before = len(link.commands.acks)
+    before = link.commands.ack_count
     link.dispatch(wire(msg), GCS, now)
-    return link.commands.acks[before:]
+    return link.commands.acks_since(before)
 
 
 def wire(msg: mavlink.MAVLink_message) -> mavlink.MAVLink_message:

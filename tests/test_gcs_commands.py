@@ -575,3 +575,17 @@ def test_a_stored_mission_that_would_not_take_off_is_not_started_from_the_ground
     assert b.c.prearm_failures() == ["mission invalid"]
     b.v.upload(circle_mission())
     assert b.c.prearm_failures() == []
+
+
+def test_the_ack_history_is_bounded_and_counts_every_ack() -> None:
+    """A long session answers millions of commands: the handler keeps only the latest ACKs."""
+    from autopilot.gcs.commands import ACK_HISTORY
+
+    b = Bench()
+    for _ in range(ACK_HISTORY + 10):
+        b.later()
+        b.result(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    h = b.handler
+    assert len(h.acks) == ACK_HISTORY and h.ack_count == ACK_HISTORY + 10
+    assert h.acks_since(h.ack_count - 2) == [(M.MAV_CMD_REQUEST_MESSAGE, M.MAV_RESULT_ACCEPTED)] * 2
+    assert h.acks_since(h.ack_count) == []

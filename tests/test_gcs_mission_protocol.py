@@ -512,7 +512,7 @@ def test_the_mavproxy_flavour_file_uploaded_as_mavproxy_does_flies_and_disarms(t
         for command in (M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_CMD_MISSION_START):
             link.dispatch(M.MAVLink_command_long_message(1, 1, command, 0, 1.0 if command == 400 else 0.0,
                                                          0, 0, 0, 0, 0, 0), GCS, time.monotonic())
-        assert link.commands.acks[-2:] == [(400, M.MAV_RESULT_ACCEPTED), (300, M.MAV_RESULT_ACCEPTED)]
+        assert list(link.commands.acks)[-2:] == [(400, M.MAV_RESULT_ACCEPTED), (300, M.MAV_RESULT_ACCEPTED)]
         assert v.run_until(lambda: not v.commander.armed, 30.0)
         assert v.commander.mission_complete
         assert v.plant.measured().position_ned == pytest.approx([1.0, 1.0, 0.0], abs=0.05)

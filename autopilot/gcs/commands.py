@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -47,6 +48,7 @@ from autopilot.gcs.modes import mode_from_custom, mode_from_do_set_mode
 from autopilot.gcs.telemetry import ON_REQUEST, STREAMABLE, StreamScheduler, Telemetry
 
 M = mavlink
+ACK_HISTORY = 256  # COMMAND_ACKs kept for logs and tests: a long session's memory stays flat
 DEDUP_WINDOW_S = 2.5
 QUERIES = frozenset((M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_GET_HOME_POSITION, M.MAV_CMD_GET_MESSAGE_INTERVAL,
                      M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES))
@@ -194,7 +196,13 @@ class CommandHandler:
         self.clock = clock
         self._recent: dict[tuple[int, int, int], tuple[Command, int, float, int]] = {}
         self._executed = 0  # commands acted on so far (queries aside): a cached ACK is stale once it moves
-        self.acks: list[tuple[int, int]] = []  # (command, result) of every ACK sent
+        self.acks: deque[tuple[int, int]] = deque(maxlen=ACK_HISTORY)  # (command, result) of the latest ACKs
+        self.ack_count = 0  # every ACK sent
+
+    def acks_since(self, count: int) -> list[tuple[int, int]]:
+        """The ACKs sent after the first `count` (those still kept: the latest ACK_HISTORY)."""
+        n = min(self.ack_count - count, len(self.acks))
+        return list(self.acks)[len(self.acks) - n:] if n > 0 else []
 
     def for_us(self, target_system: int, target_component: int | None) -> bool:
         return target_system in (0, self.sysid) and (target_component is None or target_component in (0, self.compid))
@@ -231,6 +239,7 @@ class CommandHandler:
 
     def _ack(self, peer: Peer, command: int, result: int) -> None:
         self.acks.append((command, result))
+        self.ack_count += 1
         self.send(peer, M.MAVLink_command_ack_message(command, result, 0, 0, peer.sysid, peer.compid))
 
     def _set_mode_message(self, msg: mavlink.MAVLink_message) -> int:

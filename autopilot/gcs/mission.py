@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
@@ -290,6 +291,7 @@ class _Upload:
     next_seq: int
     last_request_at: float
     retries: int = 0
+RESULT_HISTORY = 256  # MISSION_ACK results kept: a long session's memory stays flat
 
 
 class MissionProtocol:
@@ -322,7 +324,7 @@ class MissionProtocol:
         self.max_retries = max_retries
         self.upload: _Upload | None = None
         self._completed: tuple[Peer, int, float] | None = None  # (peer, count, time) of the last upload
-        self.results: list[int] = []  # every MISSION_ACK type sent (for logs and tests)
+        self.results: deque[int] = deque(maxlen=RESULT_HISTORY)  # the latest MISSION_ACK types sent (logs, tests)
 
     # --- dispatch ---------------------------------------------------------------------
     def handle(self, msg: mavlink.MAVLink_message, peer: Peer) -> bool:
