@@ -438,7 +438,7 @@ class ServerOptions:
     sensor_rate_hz: float = 500.0
     home: Home = DEFAULT_HOME
     realtime: bool = False
-    speed: float = math.inf  # simulated seconds per wall second; inf: lockstep as fast as answered
+    speed: float | None = None  # simulated s per wall s; None: inf (as fast as answered) in lockstep, 1 in real time
     reset_on_connect: bool = False
     log_path: str | None = None
     status_interval_s: float = 5.0
@@ -447,6 +447,10 @@ class ServerOptions:
     max_lag_s: float = 0.1
     gps_rate_hz: float = GPS_RATE_HZ
     esc_rate_hz: float = ESC_RATE_HZ
+
+    def __post_init__(self) -> None:
+        if self.speed is None:
+            self.speed = 1.0 if self.realtime else math.inf
 
 
 class SimulatorServer:
@@ -749,15 +753,14 @@ def options_from_args(args: argparse.Namespace) -> ServerOptions:
             raise ValueError(f"--{name.replace('_', '-')} {value:g} exceeds --sensor-rate {args.sensor_rate:g}")
     if args.seed < 0:  # numpy's generators take seeds >= 0
         raise ValueError(f"--seed must be an integer >= 0, got {args.seed}")
-    speed = args.speed if args.speed is not None else (1.0 if args.realtime else math.inf)
-    if args.realtime and math.isinf(speed):
+    if args.realtime and args.speed is not None and math.isinf(args.speed):
         raise ValueError("--speed max needs lockstep: drop --realtime, or give a number")
     return ServerOptions(
         listen=parse_endpoint(args.listen, default_scheme="tcpin"),
         airframe_path=args.airframe, profile=args.profile, seed=args.seed,
         mass_scale=args.mass_scale, rate_hz=args.rate, sensor_rate_hz=args.sensor_rate,
         home=parse_home(args.home) if args.home else DEFAULT_HOME,
-        realtime=args.realtime, speed=speed, reset_on_connect=args.reset_on_connect,
+        realtime=args.realtime, speed=args.speed, reset_on_connect=args.reset_on_connect,
         log_path=args.log, status_interval_s=args.status_interval, resend_timeout_s=args.resend_timeout,
         spin_s=args.spin_us * 1e-6, max_lag_s=args.max_lag_ms * 1e-3,
         gps_rate_hz=args.gps_rate, esc_rate_hz=args.esc_rate)
