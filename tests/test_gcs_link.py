@@ -229,3 +229,18 @@ def test_a_refused_arm_explains_itself_before_its_ack(rig) -> None:
     ack_at = kinds.index("COMMAND_ACK")
     assert got[ack_at].result == M.MAV_RESULT_TEMPORARILY_REJECTED
     assert any(m.get_type() == "STATUSTEXT" and m.text.startswith("Arming denied: no mission") for m in got[:ack_at])
+
+
+def test_ready_to_arm_is_announced_once_when_the_checks_pass(rig) -> None:
+    v, link, client, port = rig
+    step(v, link, 2.5)  # heartbeats at 1 Hz of wall time: the checks pass from the first tick
+    texts = [m.text for m in client.drain() if m.get_type() == "STATUSTEXT"]
+    assert texts.count("Ready to arm") == 1, texts
+    v.commander.mode = FlightMode.AUTO_MISSION  # no mission: not armable any more
+    time.sleep(1.05)  # the check runs with the heartbeat, once a second of wall time
+    step(v, link, 0.02)
+    v.commander.mode = FlightMode.AUTO_LOITER
+    time.sleep(1.05)
+    step(v, link, 0.02)
+    texts = [m.text for m in client.drain() if m.get_type() == "STATUSTEXT"]
+    assert texts.count("Ready to arm") == 1, texts  # armable again: said again

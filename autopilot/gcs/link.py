@@ -152,6 +152,9 @@ class UdpEndpoint:
         self.sock.close()
 
 
+READY_TEXT = "Ready to arm"
+
+
 class GcsLink:
     """The GCS endpoints, the protocol state machines over them and the telemetry streams."""
 
@@ -162,6 +165,8 @@ class GcsLink:
         self.commander = commander
         self.handler_errors = 0  # messages dropped because handling them raised (a bug: reported)
         self._report = None if log is None else (lambda text: log(f"GCS link: {text}"))
+        self._log = log
+        self._ready = False  # armable at the last heartbeat (announced on the change)
         self.sysid = sysid
         self.compid = compid
         self.clock = clock
@@ -239,6 +244,7 @@ class GcsLink:
         if now >= self._next_heartbeat:
             self.broadcast(self.heartbeat())
             self._next_heartbeat = now + HEARTBEAT_PERIOD_S
+            self._announce_readiness()
         snap = c.last
         if snap is not None and snap is not self._last_snapshot:
             self._last_snapshot = snap
@@ -251,6 +257,17 @@ class GcsLink:
             for _ in range(min(BURST, len(ep.queue))):
                 ep.send(ep.queue.popleft())
             ep.flush()
+
+    def _announce_readiness(self) -> None:
+        """Say it once each time the disarmed vehicle becomes armable ("Ready to arm", as PX4's
+        "Ready for takeoff"): a STATUSTEXT for ground stations, a line for whoever reads the log."""
+        c = self.commander
+        ready = not c.armed and not c.prearm_failures()
+        if ready and not self._ready:
+            c.statustext(mavlink.MAV_SEVERITY_INFO, READY_TEXT)
+            if self._log is not None:
+                self._log(f"{READY_TEXT.lower()}: pre-arm checks pass")
+        self._ready = ready
 
     def _dispatch_isolated(self, msg: mavlink.MAVLink_message, peer: Peer, now: float) -> None:
         """dispatch(), but a message whose handling raises is counted, reported and dropped:
