@@ -93,7 +93,12 @@ class SimClock:
         """Listen up to `wait_s` for an ATTITUDE; the newest simulated time seen (or the last known)."""
         deadline = time.monotonic() + wait_s
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-            sock.bind(("127.0.0.1", self.port))
+            try:
+                sock.bind(("127.0.0.1", self.port))
+            except OSError as exc:  # the port is taken for a moment (another program's): try next time
+                print(f"soak: cannot listen on UDP {self.port} ({exc.strerror}); simulated time unknown this time",
+                      flush=True)
+                return self.t_s
             while (left := deadline - time.monotonic()) > 0:
                 sock.settimeout(left)
                 try:
