@@ -37,10 +37,29 @@ from autopilot.adaptation import lma_update
 from autopilot.airframe import Airframe
 from autopilot.allocation import allocate, pseudo_inverses
 from autopilot.command_filter import filter_step
-from autopilot.gains import (CH_PITCH, CH_ROLL, CH_X, CH_Y, CH_YAW, CH_Z, G_A, G_A3, G_ADAPT,
-                             G_AIRBORNE_ALT, G_EPS, G_FILTER_WN, G_FILTER_ZETA, G_GAMMA0,
-                             G_LAMBDA, G_NULLSPACE_TAU, G_THRUST_FLOOR, G_THRUST_HEADROOM, G_TILT_MAX, Gains,
-                             preset)
+from autopilot.gains import (
+    CH_PITCH,
+    CH_ROLL,
+    CH_X,
+    CH_Y,
+    CH_YAW,
+    CH_Z,
+    G_A,
+    G_A3,
+    G_ADAPT,
+    G_AIRBORNE_ALT,
+    G_EPS,
+    G_FILTER_WN,
+    G_FILTER_ZETA,
+    G_GAMMA0,
+    G_LAMBDA,
+    G_NULLSPACE_TAU,
+    G_THRUST_FLOOR,
+    G_THRUST_HEADROOM,
+    G_TILT_MAX,
+    Gains,
+    preset,
+)
 from autopilot.jit import kernel
 from autopilot.references import Reference
 from autopilot.state import VehicleState

@@ -21,8 +21,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from autopilot.gains import (G_GAMMA0, G_GAMMA_MAX, G_GAMMA_MIN, G_LMA_LAMBDA, G_LMA_LEAK,
-                             G_LMA_RATE, G_LMA_WINDOW, G_S_GATE, G_S_NORM)
+from autopilot.gains import (
+    G_GAMMA0,
+    G_GAMMA_MAX,
+    G_GAMMA_MIN,
+    G_LMA_LAMBDA,
+    G_LMA_LEAK,
+    G_LMA_RATE,
+    G_LMA_WINDOW,
+    G_S_GATE,
+    G_S_NORM,
+)
 from autopilot.jit import kernel
 
 

@@ -56,7 +56,7 @@ class Gains:
     adapt: bool = True
     airborne_altitude_m: float = 0.15  # adaptation only above this height (ground phase frozen)
 
-    def with_overrides(self, *, epsilon: float | None = None, adapt: bool | None = None) -> "Gains":
+    def with_overrides(self, *, epsilon: float | None = None, adapt: bool | None = None) -> Gains:
         """A copy with the CLI's overrides applied."""
         out = self
         if epsilon is not None:

@@ -109,7 +109,7 @@ class _DecodePlan:
     fields: tuple[tuple[int, int, bool], ...]  # per constructor argument: (first tuple index, array length, is text)
 
     @classmethod
-    def of(cls, msg_class: type) -> "_DecodePlan":
+    def of(cls, msg_class: type) -> _DecodePlan:
         lengths, fields = msg_class.lengths, []
         for i, order in enumerate(msg_class.orders):
             is_text = msg_class.fieldtypes[i] == "char"

@@ -38,9 +38,21 @@ from gcs_tools import missions as ms
 from gcs_tools import param_files as pf
 from gcs_tools import telemetry_schema as schema
 from gcs_tools.recorder import TLOG_NAME, Recorder, TlogWriter, guess_case
-from gcs_tools.vehicle import (AUTOPILOT_COMPONENT_ID, DEFAULT_CONNECT, SCRIPT_SYSTEM_ID, CommandError, LinkError,
-                               Param, ParamRefused, ProgressEvent, Vehicle, VehicleError, VehicleTimeout, open_mavlink,
-                               with_instance)
+from gcs_tools.vehicle import (
+    AUTOPILOT_COMPONENT_ID,
+    DEFAULT_CONNECT,
+    SCRIPT_SYSTEM_ID,
+    CommandError,
+    LinkError,
+    Param,
+    ParamRefused,
+    ProgressEvent,
+    Vehicle,
+    VehicleError,
+    VehicleTimeout,
+    open_mavlink,
+    with_instance,
+)
 from gcs_tools.zenoh_bridge import TelemetryBridge, open_session, request_streams, run_bridge, zenoh_config
 
 PROG = "octo-gcs"

@@ -7,8 +7,8 @@ The MAVLink lockstep link reproduces exactly this sequence, so both give the sam
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 

@@ -248,7 +248,7 @@ class Stack:
                     child.proc.stdout.close()
             held.clear()
 
-    def __enter__(self) -> "Stack":
+    def __enter__(self) -> Stack:
         return self
 
     def __exit__(self, *_: object) -> None:

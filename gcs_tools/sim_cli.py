@@ -23,8 +23,8 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from autopilot.airframe import AirframeError, load_airframe
-from autopilot.gcs.link import MAX_INSTANCE
 from autopilot.gains import PRESETS
+from autopilot.gcs.link import MAX_INSTANCE
 from autopilot.timeseries import read_csv, write_csv
 from gcs_tools.runs.figures import make_figures
 from gcs_tools.runs.metrics import CHANNELS, compute_metrics, write_metrics

@@ -180,8 +180,7 @@ def sitl_argv(cfg: HilConfig, listen: str, sensor_rate: float) -> list[str]:
 def truth_rms(plant_csv: Path, case: str, t0: float, duration: float, window_start: float) -> float | None:
     """RMS 3-D error of the plant's truth against the reference at the same simulated time
     (flight time = plant time - t0), over [window_start, duration] of flight time."""
-    from autopilot.references import paper_case
-    from autopilot.references import sample_trajectory
+    from autopilot.references import paper_case, sample_trajectory
 
     if not plant_csv.exists():
         return None
@@ -200,9 +199,9 @@ def truth_rms(plant_csv: Path, case: str, t0: float, duration: float, window_sta
 def run_hil(cfg: HilConfig, out_dir: Path, out: TextIO = sys.stderr) -> dict:
     """Fly the case over an emulated serial line; returns the rehearsal report (also printed)."""
     from autopilot.airframe import load_airframe
+    from autopilot.timeseries import read_csv
     from gcs_tools.runs.figures import make_figures
     from gcs_tools.runs.metrics import DEFAULT_SETTLE_WINDOW_S, compute_metrics
-    from autopilot.timeseries import read_csv
 
     sensor_rate = choose_sensor_rate(cfg)
     budget = cfg.budget(sensor_rate)

@@ -41,14 +41,14 @@ class StackPorts:
     zenoh: int
 
     @classmethod
-    def for_instance(cls, n: int) -> "StackPorts":
+    def for_instance(cls, n: int) -> StackPorts:
         """PX4 SITL's ports plus the bridge's, each offset by the instance number but the ground
         stations' 14550, which every instance sends to (as PX4's do)."""
         return cls(SIM_PORT + n, GCS_BIND + n, GCS_REMOTE, API_BIND + n, API_REMOTE + n,
                    BRIDGE_BIND + n, BRIDGE_REMOTE + n, ZENOH_PORT + n)
 
     @classmethod
-    def free(cls) -> "StackPorts":
+    def free(cls) -> StackPorts:
         """Ports nothing uses now (TCP for sim and zenoh, UDP for the rest), picked by the OS."""
         socks = []
         try:

@@ -47,7 +47,7 @@ def wait_armable(stack: Stack, port: int, bound_s: float = READY_BOUND_S) -> flo
                                                        "(no SYS_STATUS with the pre-arm bit)")
             try:
                 data = sock.recv(65535)
-            except (TimeoutError, socket.timeout):
+            except TimeoutError:
                 continue
             try:
                 msgs = parser.parse_buffer(data) or []

@@ -33,8 +33,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from autopilot.geodesy import LocalTangentPlane
 from autopilot.sim_link_messages import (
     FLAG_LOCKSTEP,
-    MAVLink_esc_status_message,
     N_CONTROLS,
+    MAVLink_esc_status_message,
     rpm_from_rad_s,
 )
 from autopilot.state import VehicleState

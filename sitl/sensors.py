@@ -75,7 +75,7 @@ class SensorNoise:
     gps_velocity_m_s: float = 0.0
 
     @classmethod
-    def for_profile(cls, profile: str) -> "SensorNoise":
+    def for_profile(cls, profile: str) -> SensorNoise:
         """No noise for "ideal"; consumer-grade figures (of PX4's Gazebo sensor plugins) otherwise."""
         if profile == "ideal":
             return cls()

@@ -127,7 +127,7 @@ class DirectionStats:
         """The q-th percentile of the delivered frames' delays, within LogHistogram's relative error."""
         return self.delays.quantile(q / 100.0)
 
-    def snapshot(self) -> "DirectionStats":
+    def snapshot(self) -> DirectionStats:
         """A copy as of now (the line thread keeps counting in this one)."""
         return replace(self, delays=copy.deepcopy(self.delays))
 
@@ -219,7 +219,7 @@ class SerialLineEmulator:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="serial-line", daemon=True)
 
-    def start(self) -> "SerialLineEmulator":
+    def start(self) -> SerialLineEmulator:
         self._thread.start()
         return self
 
@@ -275,7 +275,7 @@ class SerialLineEmulator:
                 pass
         self._masters, self._slaves = [], []
 
-    def __enter__(self) -> "SerialLineEmulator":
+    def __enter__(self) -> SerialLineEmulator:
         return self.start()
 
     def __exit__(self, *_: object) -> None:

@@ -13,13 +13,19 @@ from pymavlink.dialects.v20 import common as mavlink
 from autopilot.airframe import load_airframe
 from autopilot.loop_stats import LoopStats
 from autopilot.references import StepReference
-from autopilot.sim_link_loop import (FAILSAFE_HOLD_S, MAX_DT_FACTOR, DeadlineScheduler, FlightLoop,
-                                     ReferenceTable, hover_command)
+from autopilot.sim_link_loop import (
+    FAILSAFE_HOLD_S,
+    MAX_DT_FACTOR,
+    DeadlineScheduler,
+    FlightLoop,
+    ReferenceTable,
+    hover_command,
+)
 from autopilot.sim_link_messages import MSG_ID_HIL_SENSOR, MSG_ID_HIL_STATE_QUATERNION
 from autopilot.state import VehicleState
 from autopilot.transport import MavlinkPort, TcpServerLink
-from sitl import hil_messages as hil
 from processes import free_port, stop
+from sitl import hil_messages as hil
 
 absmc = pytest.importorskip("autopilot.absmc")
 

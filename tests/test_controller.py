@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from autopilot.absmc import (STATUS_BAD_REFERENCE, STATUS_BAD_STATE, STATUS_SATURATED,
-                             AbsmcController)
+from autopilot.absmc import STATUS_BAD_REFERENCE, STATUS_BAD_STATE, STATUS_SATURATED, AbsmcController
 from autopilot.adaptation import lma_update
 from autopilot.airframe import load_airframe
 from autopilot.allocation import allocate, pseudo_inverses

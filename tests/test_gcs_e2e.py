@@ -91,7 +91,7 @@ class Client:
             self.next_heartbeat = now + 1.0
         try:
             data, addr = self.sock.recvfrom(65536)
-        except socket.timeout:
+        except TimeoutError:
             return []
         self.vehicle = addr
         msgs = [m for m in (self.mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]

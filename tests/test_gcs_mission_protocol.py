@@ -8,9 +8,20 @@ import random
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.gcs.mission import (ITEM_TIMEOUT_S, MAV_CMD_OCTO_CIRCLE, MAV_CMD_OCTO_STEP, MAX_RETRIES, MissionItem,
-                                   MissionProtocol, MissionStore, Peer, item_from_int, item_to_int, validate_item)
 from autopilot.gcs.feasibility import check_mission
+from autopilot.gcs.mission import (
+    ITEM_TIMEOUT_S,
+    MAV_CMD_OCTO_CIRCLE,
+    MAV_CMD_OCTO_STEP,
+    MAX_RETRIES,
+    MissionItem,
+    MissionProtocol,
+    MissionStore,
+    Peer,
+    item_from_int,
+    item_to_int,
+    validate_item,
+)
 from autopilot.gcs.mission_executor import FlightSettings
 from autopilot.geodesy import DEFAULT_HOME, LocalTangentPlane
 
@@ -494,10 +505,9 @@ def test_the_mavproxy_flavour_file_uploaded_as_mavproxy_does_flies_and_disarms(t
     and started as MAVProxy does (`arm throttle`, `long MISSION_START`)."""
     import time
 
+    from autopilot.gcs.link import EndpointConfig, GcsLink
     from gcs_inprocess import InProcessVehicle
     from gcs_tools import missions as ms
-
-    from autopilot.gcs.link import EndpointConfig, GcsLink
     v = InProcessVehicle(speedup=1e9)
     link = GcsLink(v.commander, [EndpointConfig("127.0.0.1", 0, "127.0.0.1", 9, 10.0)])
     v.link = link

@@ -103,7 +103,7 @@ class Source:
         while time.monotonic() < deadline:
             try:
                 data = self.sock.recv(65535)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             out += parser.parse_buffer(data) or []
         return out

@@ -6,8 +6,16 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.geodesy import (DEFAULT_HOME, WGS84_A, WGS84_E2, Home, LocalTangentPlane, ecef_to_geodetic,
-                               geodetic_to_ecef, parse_home)
+from autopilot.geodesy import (
+    DEFAULT_HOME,
+    WGS84_A,
+    WGS84_E2,
+    Home,
+    LocalTangentPlane,
+    ecef_to_geodetic,
+    geodetic_to_ecef,
+    parse_home,
+)
 
 
 @pytest.mark.parametrize("ned", [(0.0, 0.0, 0.0), (1e-3, -2e-3, 3e-3), (3000.0, -2000.0, -500.0),

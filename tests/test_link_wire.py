@@ -10,8 +10,16 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.geodesy import LocalTangentPlane
 from autopilot.sim_link import StateDecoder, actuator_controls
-from autopilot.sim_link_messages import (FLAG_LOCKSTEP, MODE_ARMED, MSG_ID_ESC_STATUS, MAVLink_esc_status_message,
-                                         encode, new_codec, rad_s_from_rpm, rpm_from_rad_s)
+from autopilot.sim_link_messages import (
+    FLAG_LOCKSTEP,
+    MODE_ARMED,
+    MSG_ID_ESC_STATUS,
+    MAVLink_esc_status_message,
+    encode,
+    new_codec,
+    rad_s_from_rpm,
+    rpm_from_rad_s,
+)
 from autopilot.state import VehicleState, quaternion_from_euler
 from autopilot.transport import ByteLink, MavlinkPort
 from sitl import hil_messages as hil

@@ -6,8 +6,15 @@ import pytest
 
 from autopilot.geodesy import DEFAULT_HOME, LocalTangentPlane
 from autopilot.state import VehicleState, quaternion_from_euler
-from sitl.sensors import (MAG_FIELD_NED_GAUSS, REALISTIC_NOISE, SensorModel, course_over_ground_cdeg,
-                          isa_altitude_m, isa_pressure_hpa, isa_temperature_c)
+from sitl.sensors import (
+    MAG_FIELD_NED_GAUSS,
+    REALISTIC_NOISE,
+    SensorModel,
+    course_over_ground_cdeg,
+    isa_altitude_m,
+    isa_pressure_hpa,
+    isa_temperature_c,
+)
 
 LTP = LocalTangentPlane()
 

@@ -34,9 +34,20 @@ from autopilot.gains import G_THRUST_FLOOR
 from autopilot.gcs import feasibility, offboard
 from autopilot.gcs.failsafe import LandDetector, Watchdog
 from autopilot.gcs.mission import MAX_ALTITUDE_M, MAX_RANGE_M, MissionItem, MissionStore, Verdict
-from autopilot.gcs.mission_executor import (Context, FlightSettings, HoldForever, MissionExecutor, Move, Program,
-                                            SpeedOverrides, land_phases, rest_at, rtl_phases, target_ned,
-                                            takeoff_phases)
+from autopilot.gcs.mission_executor import (
+    Context,
+    FlightSettings,
+    HoldForever,
+    MissionExecutor,
+    Move,
+    Program,
+    SpeedOverrides,
+    land_phases,
+    rest_at,
+    rtl_phases,
+    takeoff_phases,
+    target_ned,
+)
 from autopilot.gcs.modes import FlightMode
 from autopilot.geodesy import LocalTangentPlane
 from autopilot.state import VehicleState
@@ -65,7 +76,7 @@ class TickSnapshot:
 class _Offboard:
     """OFFBOARD: the latest setpoint each tick, a hold until the first one arrives."""
 
-    def __init__(self, commander: "Commander") -> None:
+    def __init__(self, commander: Commander) -> None:
         self.commander = commander
         self.hold = Program([HoldForever()])
 

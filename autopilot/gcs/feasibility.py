@@ -38,8 +38,15 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.gcs.failsafe import TAKEOFF_HEIGHT_M
-from autopilot.gcs.mission import (GLOBAL_AMSL_FRAMES, GLOBAL_RELATIVE_FRAMES, LOCAL_FRAMES, MAX_ALTITUDE_M,
-                                   MAX_RANGE_M, MissionItem, Verdict)
+from autopilot.gcs.mission import (
+    GLOBAL_AMSL_FRAMES,
+    GLOBAL_RELATIVE_FRAMES,
+    LOCAL_FRAMES,
+    MAX_ALTITUDE_M,
+    MAX_RANGE_M,
+    MissionItem,
+    Verdict,
+)
 from autopilot.gcs.mission_executor import FlightSettings, target_ned
 from autopilot.geodesy import LocalTangentPlane
 

@@ -29,8 +29,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.gcs.commander import Commander
 from autopilot.gcs.commands import CommandHandler
-from autopilot.gcs.mission import MissionProtocol, Peer
 from autopilot.gcs.feasibility import check_mission
+from autopilot.gcs.mission import MissionProtocol, Peer
 from autopilot.gcs.modes import base_mode
 from autopilot.gcs.params import ParamProtocol, build_table
 from autopilot.gcs.telemetry import CONTROL_STREAMS, StreamScheduler, Telemetry, control_intervals

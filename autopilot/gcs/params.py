@@ -25,9 +25,25 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.absmc import LMA_HISTORY, N_MASS, AbsmcController
-from autopilot.gains import (CHANNELS, G_A, G_A3, G_ADAPT, G_EPS, G_FILTER_WN, G_GAMMA0, G_GAMMA_MAX,
-                             G_GAMMA_MIN, G_LAMBDA, G_LMA_LAMBDA, G_LMA_LEAK, G_LMA_RATE, G_LMA_WINDOW,
-                             G_THRUST_FLOOR, G_THRUST_HEADROOM, G_TILT_MAX)
+from autopilot.gains import (
+    CHANNELS,
+    G_A,
+    G_A3,
+    G_ADAPT,
+    G_EPS,
+    G_FILTER_WN,
+    G_GAMMA0,
+    G_GAMMA_MAX,
+    G_GAMMA_MIN,
+    G_LAMBDA,
+    G_LMA_LAMBDA,
+    G_LMA_LEAK,
+    G_LMA_RATE,
+    G_LMA_WINDOW,
+    G_THRUST_FLOOR,
+    G_THRUST_HEADROOM,
+    G_TILT_MAX,
+)
 from autopilot.gcs.mission import MAX_RANGE_M, Peer
 from autopilot.gcs.mission_executor import FlightSettings
 

@@ -9,6 +9,7 @@ flight core's references verbatim.
 from __future__ import annotations
 
 import math
+
 import numpy as np
 
 from autopilot.references import CircleReference
