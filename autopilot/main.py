@@ -49,7 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--demo", choices=DEMOS, default=None,
                    help="arm and fly the paper's Case 1 (step) or Case 2 (circle) from the first state, "
                         "without the GCS link (default: none, the GCS link decides)")
-    p.add_argument("--gcs", action="append", default=None, metavar="udp:BIND_HOST:BIND_PORT:REMOTE_HOST:REMOTE_PORT[:HZ]",
+    p.add_argument("--gcs", action="append", default=None,
+                   metavar="udp:BIND_HOST:BIND_PORT:REMOTE_HOST:REMOTE_PORT[:HZ]",
                    help="a GCS-link endpoint: bind here, send to the remote until someone talks, then "
                         "answer the last talker; HZ = rate of the control streams (default 50); repeatable, "
                         "replaces the default pair udp:127.0.0.1:18570:127.0.0.1:14550:10 and "

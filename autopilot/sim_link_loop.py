@@ -14,8 +14,9 @@ to a MavlinkPort:
   record, --duration) follows the simulator's time_usec, so a lagging simulator holds the
   reference back instead of falling behind it. The simulator's state period is the smallest
   time_usec step seen; a larger step counts the states in between as missing (lost on the
-  link, or never sent: octo-sitl catching up after a stall sends only the newest), and a tick whose newest state arrived more than one state period plus one control
-  period ago counts as late (with state at half the control rate, every other tick reuses
+  link, or never sent: octo-sitl catching up after a stall sends only the newest), and a
+  tick whose newest state arrived more than one state period plus one control period ago
+  counts as late (with state at half the control rate, every other tick reuses
   the previous state, which is on time, not late).
 
 Failsafe (declared behaviour). A state that is rejected (non-finite, implausible, unknown

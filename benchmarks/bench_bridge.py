@@ -90,9 +90,10 @@ def main() -> int:
         while session is None:
             try:
                 session = open_session(zenoh_config("peer", connect=[endpoint], multicast=False))
-            except ValueError:
+            except ValueError as exc:
                 if time.monotonic() > deadline or bridge.poll() is not None:
-                    raise SystemExit("the bridge did not start: " + (bridge.stderr.read() if bridge.poll() else ""))
+                    raise SystemExit("the bridge did not start: "
+                                     + (bridge.stderr.read() if bridge.poll() else "")) from exc
                 time.sleep(0.2)
         sub = session.declare_subscriber("octo/1/telemetry/position", on_position)
         while not [r for r in session.liveliness().get("octo/1/alive", timeout=0.5) if r.ok]:

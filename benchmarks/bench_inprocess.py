@@ -145,7 +145,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=3, help="circle flights (default: %(default)s)")
     parser.add_argument("--calls", type=int, default=20000, help="timed controller calls (default: %(default)s)")
-    parser.add_argument("--warmup", type=int, default=2000, help="untimed controller calls first (default: %(default)s)")
+    parser.add_argument("--warmup", type=int, default=2000,
+                        help="untimed controller calls first (default: %(default)s)")
     parser.add_argument("--link-runs", type=int, default=2,
                         help="circle flights over the lockstep link (default: %(default)s; 0 skips)")
     parser.add_argument("--json", metavar="FILE", type=Path, default=None, help="also write the figures as JSON")

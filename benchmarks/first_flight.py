@@ -35,7 +35,8 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--runs", type=int, default=10, help="busy, cold-cache runs (default: %(default)s)")
     p.add_argument("--hogs", type=int, default=2, help="busy loops during those runs (default: %(default)s)")
-    p.add_argument("--keep", metavar="DIR", default=None, help="clone into DIR and keep it (default: a temporary folder)")
+    p.add_argument("--keep", metavar="DIR", default=None,
+                   help="clone into DIR and keep it (default: a temporary folder)")
     args = p.parse_args()
     base = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="first-flight-"))
     clone = base / "clone"

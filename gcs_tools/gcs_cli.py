@@ -486,7 +486,8 @@ def cmd_download(args: argparse.Namespace) -> int:
             ms.write_wpl(args.out, items, home=home, flavour=args.flavour)
         except OSError as exc:
             raise CliError(f"cannot write {args.out}: {exc.strerror}") from None
-        print(f"wrote {len(items)} items to {args.out}" + ("" if home else " (no home line: the vehicle sent no HOME_POSITION)"))
+        print(f"wrote {len(items)} items to {args.out}"
+              + ("" if home else " (no home line: the vehicle sent no HOME_POSITION)"))
     return 0
 
 
@@ -517,7 +518,8 @@ class FlyProgress:
     def line(self) -> str:
         s = self.vehicle.state
         seq = s.mission_seq
-        item = f"item {seq + 1}/{len(self.items)} {self.items[seq].name}" if seq is not None and seq < len(self.items) else "item -"
+        in_mission = seq is not None and seq < len(self.items)
+        item = f"item {seq + 1}/{len(self.items)} {self.items[seq].name}" if in_mission else "item -"
         alt = "-" if s.altitude_m is None else f"{s.altitude_m:6.2f} m"
         t_sim = "-" if s.t_sim_s is None else f"{s.t_sim_s:7.2f} s"
         return (f"  {item:<24} {s.mode:<14} {'armed' if s.armed else 'disarmed':<8} "

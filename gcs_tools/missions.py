@@ -434,7 +434,8 @@ def read_wpl(path: str | Path, flavour: str = "spec", home_item: str = "auto") -
         first = False
         try:
             if is_home:
-                lat, lon, alt = (_wpl_float(parts[i], n) for i, n in ((8, "latitude"), (9, "longitude"), (10, "altitude")))
+                lat, lon, alt = (_wpl_float(parts[i], n)
+                                 for i, n in ((8, "latitude"), (9, "longitude"), (10, "altitude")))
                 home = Home(lat, lon, alt)
                 expected_seq = _wpl_int(parts[0], "seq", 0, 65535) + 1
                 continue

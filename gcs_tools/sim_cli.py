@@ -364,11 +364,13 @@ def summary(metrics: dict[str, Any]) -> str:
         "peak: a step's overshoot; for tracking and regulation the largest error, as % of the "
         "channel's scale (metrics.json: overshoot_pct)",
         f"RMS position error from {metrics['settle_window_start_s']:g} s: "
-        f"{_fmt(rms, '.3e', 'n/a (run ends before)')} m;  max |yaw error| {_fmt(metrics['max_yaw_error_rad'], '.3e', '-')} rad",
+        f"{_fmt(rms, '.3e', 'n/a (run ends before)')} m;  "
+        f"max |yaw error| {_fmt(metrics['max_yaw_error_rad'], '.3e', '-')} rad",
         f"thrust range [{metrics['thrust_min_N']:.3f}, {metrics['thrust_max_N']:.3f}] N "
         f"(limits [{metrics['thrust_limit_min_N']:.3f}, {metrics['thrust_limit_max_N']:.3f}]);  "
         f"saturated {100 * metrics['saturated_fraction']:.2f} % of steps;  "
-        f"chatter {_fmt(metrics['chatter_N'], '.3e', '-')} N/step;  max tilt {_fmt(metrics['max_tilt_deg'], '.2f', '-')} deg",
+        f"chatter {_fmt(metrics['chatter_N'], '.3e', '-')} N/step;  "
+        f"max tilt {_fmt(metrics['max_tilt_deg'], '.2f', '-')} deg",
         f"simulated {metrics['sim_seconds']:.2f} s in {metrics['wall_seconds']:.2f} s wall: "
         f"{_fmt(metrics['real_time_factor'], '.1f', '-')}x real time",
     ]

@@ -724,7 +724,8 @@ class Vehicle:
                     and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID):
                 found.append(msg.get_srcSystem())
             return bool(found)
-        what = f"HEARTBEAT from an autopilot{'' if self.target_system is None else f' with system id {self.target_system}'}"
+        of = "" if self.target_system is None else f" with system id {self.target_system}"
+        what = f"HEARTBEAT from an autopilot{of}"
         try:
             self.wait_for(is_autopilot, timeout, what)
         except VehicleTimeout:
@@ -786,7 +787,8 @@ class Vehicle:
 
     def set_mode(self, main: int, sub: int = 0) -> None:
         """DO_SET_MODE with a PX4 main/sub mode (p1 custom-mode flag, armed bit as last seen)."""
-        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.state.armed else 0)
+        armed = mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.state.armed else 0
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | armed
         self.command(mavlink.MAV_CMD_DO_SET_MODE, base, main, sub)
 
     def start_mission(self) -> None:

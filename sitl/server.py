@@ -699,7 +699,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--home", default=None, metavar="LAT,LON,ALT",
                    help=f"home position, deg, deg, m AMSL (default: {DEFAULT_HOME.lat_deg},"
                         f"{DEFAULT_HOME.lon_deg},{DEFAULT_HOME.alt_m})")
-    p.add_argument("--realtime", action="store_true", help="pace by the wall clock instead of lockstep (default: lockstep)")
+    p.add_argument("--realtime", action="store_true",
+                   help="pace by the wall clock instead of lockstep (default: lockstep)")
     p.add_argument("--speed", type=_speed, default=None, metavar="F|max",
                    help="simulated seconds per wall second: a number > 0, or max (lockstep only: as fast "
                         "as the autopilot answers) (default: max in lockstep, 1 with --realtime)")

@@ -48,11 +48,11 @@ def test_free_fall_with_motors_off_matches_closed_form_with_linear_drag() -> Non
 def eq6(thrusts: np.ndarray) -> np.ndarray:
     """The paper's eq. (6), written out by hand."""
     T1, T2, T3, T4, T5, T6, T7, T8 = thrusts
-    l, ratio = 0.2, AF.drag_coefficient / AF.thrust_coefficient
+    arm, ratio = 0.2, AF.drag_coefficient / AF.thrust_coefficient
     return np.array([
         thrusts.sum(),
-        l * (T5 + T6 - T1 - T2),
-        l * (T3 + T4 - T7 - T8),
+        arm * (T5 + T6 - T1 - T2),
+        arm * (T3 + T4 - T7 - T8),
         ratio * (T1 - T2 - T3 + T4 + T5 - T6 - T7 + T8),
     ])
 

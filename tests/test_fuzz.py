@@ -1,10 +1,10 @@
 """Nothing a peer sends breaks a process. The GCS link: every message type of the common
 dialect with odd field values (NaN, ±inf, extremes of each integer type), and well-formed
 uploads of odd missions that are then flown. The simulator link: odd actuator commands,
-states and requests into octo-sitl's session and the autopilot's state decoder. Each message goes through the wire (packed,
-parsed) first, so its values are ones a peer could really send. Handling must not raise
-and must not warn (a RuntimeWarning is how NaN arithmetic shows), and the vehicle's state
-and the controller's output stay finite.
+states and requests into octo-sitl's session and the autopilot's state decoder. Each message
+goes through the wire (packed, parsed) first, so its values are ones a peer could really send.
+Handling must not raise and must not warn (a RuntimeWarning is how NaN arithmetic shows), and
+the vehicle's state and the controller's output stay finite.
 """
 from __future__ import annotations
 
@@ -203,13 +203,13 @@ def _garbage_cases(command: int, long: bool) -> list[tuple[str, tuple[float, ...
     base, nan_ok, real = SPEC[command]
     slots = "1234567" if long else "12347"
     cases = []
+    def harmless(g: float, slot: str) -> bool:
+        return (math.isnan(g) and slot in nan_ok) or (g == 0.5 and slot in real)
     for g in GARBAGE:
-        def harmless(slot: str) -> bool:
-            return (math.isnan(g) and slot in nan_ok) or (g == 0.5 and slot in real)
         for slot in slots:
-            if not harmless(slot):
+            if not harmless(g, slot):
                 cases.append((f"p{slot}={g:g}", tuple(g if str(i + 1) == slot else b for i, b in enumerate(base))))
-        if not all(harmless(slot) for slot in slots):
+        if not all(harmless(g, slot) for slot in slots):
             cases.append((f"all={g:g}", tuple(g if str(i + 1) in slots else b for i, b in enumerate(base))))
     return cases
 
@@ -243,7 +243,7 @@ def test_every_command_with_garbage_in_any_param_is_denied_and_changes_nothing()
         v.upload(circle_mission())
         before = _snapshot(v, link)
         sent = 0
-        for k, (command, long) in enumerate((c, lg) for c in SPEC for lg in (True, False)):
+        for command, long in ((c, lg) for c in SPEC for lg in (True, False)):
             for what, params in _garbage_cases(command, long):
                 acks = _acks(link, _command(command, params, long), time.monotonic() + 3.0 * sent)
                 expected = M.MAV_RESULT_DENIED if command in RULES else M.MAV_RESULT_UNSUPPORTED

@@ -459,7 +459,8 @@ def test_force_is_exactly_21196_and_other_param2_values_are_denied() -> None:
         assert b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, p2) == M.MAV_RESULT_DENIED
         assert not b.c.armed
     b.later()
-    assert b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, NAN) == M.MAV_RESULT_TEMPORARILY_REJECTED  # NaN: unused, not forced: pre-arm refuses
+    # NaN: unused, not forced: pre-arm refuses
+    assert b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, NAN) == M.MAV_RESULT_TEMPORARILY_REJECTED
     assert any("no mission" in m.text for m in b.c.outbox if m.get_type() == "STATUSTEXT")
     b.later()
     assert b.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 21196.0) == M.MAV_RESULT_ACCEPTED and b.c.armed

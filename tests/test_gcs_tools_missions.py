@@ -241,7 +241,8 @@ def _plan_with(tmp_path: Path, edit) -> Path:
     (lambda d: d["mission"].__setitem__("version", 1), r"mission\.version: only version 2"),
     (lambda d: d["mission"].__setitem__("plannedHomePosition", [91, 0, 0]), r"plannedHomePosition: home latitude"),
     # numbers JSON allows but no mission can hold (each gave a traceback)
-    (lambda d: d["mission"]["items"][0]["params"].__setitem__(4, math.inf), r"items\[0\]\.params\[4\]: expected a finite"),
+    (lambda d: d["mission"]["items"][0]["params"].__setitem__(4, math.inf),
+     r"items\[0\]\.params\[4\]: expected a finite"),
     (lambda d: d["mission"]["items"][0]["params"].__setitem__(4, 10**400), r"items\[0\]\.params\[4\]: .* out of range"),
     (lambda d: d["mission"]["items"][0].__setitem__("command", 10**400), r"items\[0\]\.command: must be in 0\.\.65535"),
     (lambda d: d["mission"].__setitem__("plannedHomePosition", [math.inf, 8, 488]), r"plannedHomePosition\[0\]"),

@@ -228,7 +228,8 @@ class FakeAutopilot:
                 self.mission_state = mavlink.MISSION_STATE_ACTIVE
                 self.landed = mavlink.MAV_LANDED_STATE_IN_AIR
                 self.flying_since = time.monotonic()
-            self._command_ack(c, mavlink.MAV_RESULT_ACCEPTED if ok else self.cfg.start_result or mavlink.MAV_RESULT_DENIED)
+            refused = self.cfg.start_result or mavlink.MAV_RESULT_DENIED
+            self._command_ack(c, mavlink.MAV_RESULT_ACCEPTED if ok else refused)
         elif c == mavlink.MAV_CMD_NAV_LAND:
             if self.flying_since is None:
                 self.landed = mavlink.MAV_LANDED_STATE_ON_GROUND  # lands at once

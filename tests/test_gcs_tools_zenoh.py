@@ -254,7 +254,8 @@ def test_every_topic_reaches_a_subscriber(net: Net, bridged: Bridged) -> None:
         assert got.keys() <= expected, "a GCS's messages were published"
         with got.lock:
             assert {enc for _, enc, _, _ in got.samples} == {"application/json"}
-            assert all(p["schema"] == schema.SCHEMA and p["sysid"] == 1 and "t_wall_s" in p for _, _, p, _ in got.samples)
+            assert all(p["schema"] == schema.SCHEMA and p["sysid"] == 1 and "t_wall_s" in p
+                       for _, _, p, _ in got.samples)
         pos = got.of("octo/1/telemetry/position")[0]
         assert (pos["t_sim_s"], pos["x"], pos["z"]) == (2.0, pytest.approx(0.2), pytest.approx(-3.0))
         act = got.of("octo/1/telemetry/actuators")[0]
@@ -395,7 +396,8 @@ def test_recorder_joins_ticks_and_sets_the_time_origin_at_the_reference_change()
         for p in _payloads(1000 + 20 * k, ref_x=0.0):
             first.add(p)
             none.add(p)
-    assert first.columns()["t"][0] == 0.0 and list(none.columns()["t"]) == pytest.approx([1.0, 1.02, 1.04, 1.06, 1.08, 1.1])
+    assert first.columns()["t"][0] == 0.0
+    assert list(none.columns()["t"]) == pytest.approx([1.0, 1.02, 1.04, 1.06, 1.08, 1.1])
     with pytest.raises(ValueError, match="nothing received"):
         Recorder().columns()
 

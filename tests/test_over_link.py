@@ -17,8 +17,8 @@ from gcs_tools.over_link import run_over_link
 
 def test_demo_over_the_link_writes_the_in_process_artefacts_and_matches(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    proc = subprocess.run([sys.executable, "-m", "gcs_tools.sim_cli", "demo", "circle", "--duration", "4", "--sim-link-only",
-                           "--out", str(out)], capture_output=True, text=True, timeout=240)
+    proc = subprocess.run([sys.executable, "-m", "gcs_tools.sim_cli", "demo", "circle", "--duration", "4",
+                           "--sim-link-only", "--out", str(out)], capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr[-2000:]
     for name in ("timeseries.csv", "plant.csv", "metrics.json", "path_3d.png", "tracking.png",
                  "errors.png", "thrusts.png"):

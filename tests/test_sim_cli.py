@@ -68,7 +68,8 @@ def test_demo_writes_the_three_artefacts(tmp_path: Path, flights, capsys) -> Non
                        "--gains", "paper", "--profile", "realistic"])
     assert rc == 0
     cfg = flights[0]
-    assert (cfg.case, cfg.duration, cfg.mass_scale, cfg.adapt, cfg.epsilon, cfg.seed) == ("step", 6.0, 1.3, False, 0.0, 7)
+    assert (cfg.case, cfg.duration, cfg.mass_scale, cfg.adapt, cfg.epsilon, cfg.seed) == \
+        ("step", 6.0, 1.3, False, 0.0, 7)
     assert (cfg.gains, cfg.profile, cfg.plant_rate_hz, cfg.control_rate_hz, cfg.airframe_path) == \
         ("paper", "realistic", 1000.0, 500.0, None)
     columns = read_csv(out / "timeseries.csv")

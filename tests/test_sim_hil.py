@@ -200,5 +200,6 @@ def test_rehearsal_flies_case_2_in_real_time_within_5_mm(tmp_path: Path) -> None
     assert report["meets_target"]
     assert (tmp_path / "timeseries.csv").exists() and (tmp_path / "plant.csv").exists()
     # the same figures as a demo's, saying it was the serial rehearsal
-    assert report["figures"] == [str(tmp_path / n) for n in ("path_3d.png", "tracking.png", "errors.png", "thrusts.png")]
+    figures = ("path_3d.png", "tracking.png", "errors.png", "thrusts.png")
+    assert report["figures"] == [str(tmp_path / n) for n in figures]
     assert all(Path(f).stat().st_size > 20_000 for f in report["figures"])

@@ -63,10 +63,10 @@ def ports_free(ports: StackPorts) -> bool:
 def finish(proc: subprocess.Popen) -> str:
     try:
         out, _ = proc.communicate(timeout=20)
-    except subprocess.TimeoutExpired:
+    except subprocess.TimeoutExpired as exc:
         os.killpg(proc.pid, signal.SIGKILL)
         out, _ = proc.communicate()
-        raise AssertionError("octo-sim up did not stop within 20 s")
+        raise AssertionError("octo-sim up did not stop within 20 s") from exc
     return out
 
 
