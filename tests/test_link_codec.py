@@ -49,12 +49,15 @@ def _as_comparable(m: mavlink.MAVLink_message) -> tuple:
 
 @pytest.mark.parametrize("zeros", [False, True], ids=["full", "trimmed"])
 def test_every_message_type_decodes_as_pymavlink_decodes_it(zeros: bool) -> None:
+    if mavlink.mcrf4xx is None:
+        pytest.skip("pymavlink without fastcrc (its dependency): LinkCodec hands every frame to pymavlink's "
+                    "decode, so there is no fast path to compare")
     rng = random.Random(7)
     tx = new_codec(3, 42)
     reference = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     fast = LinkCodec(None, srcSystem=1, srcComponent=1)
     n = 0
-    for msg_id, msg_class in sorted(mavlink.mavlink_map.items()):
+    for _, msg_class in sorted(mavlink.mavlink_map.items()):
         for _ in range(3):
             frame = bytearray(encode(tx, _random_message(rng, msg_class, zeros)))
             expected = reference.decode(bytearray(frame))
@@ -62,8 +65,7 @@ def test_every_message_type_decodes_as_pymavlink_decodes_it(zeros: bool) -> None
             assert _as_comparable(got) == _as_comparable(expected), msg_class.msgname
             n += 1
     assert n >= 3 * 200  # the whole common dialect, ESC_STATUS included
-    if mavlink.mcrf4xx is not None:  # the fast path needs pymavlink's fastcrc (a dependency of it)
-        assert mavlink.MAVLINK_MSG_ID_ODOMETRY in LinkCodec._plans and 291 in LinkCodec._plans
+    assert set(mavlink.mavlink_map) <= set(LinkCodec._plans)  # every type went through the fast path
 
 
 def test_bad_frames_raise_pymavlink_errors() -> None:
