@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot.absmc import AbsmcController
 from autopilot.airframe import load_airframe
 from autopilot.loop_stats import LoopStats
 from autopilot.references import StepReference
@@ -27,8 +28,6 @@ from autopilot.transport import MavlinkPort, TcpServerLink
 from processes import free_port, stop
 from sitl import hil_messages as hil
 
-absmc = pytest.importorskip("autopilot.absmc")
-
 AIRFRAME = load_airframe()
 WAIT_S = 90.0  # a bound: the plant compiles (or loads) its kernels before it listens
 REST = np.array([0.0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0])
@@ -36,7 +35,7 @@ BAD = np.r_[np.nan, REST[1:]]
 
 
 def controller():
-    return absmc.AbsmcController(AIRFRAME)
+    return AbsmcController(AIRFRAME)
 
 
 # --- the loop logic, without sockets -------------------------------------------------------

@@ -13,14 +13,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("sitl.plant")
-pytest.importorskip("autopilot.absmc")
-
-from autopilot.timeseries import read_csv  # noqa: E402
-from gcs_tools.inprocess import RunConfig, run_in_process  # noqa: E402
-from gcs_tools.runs.metrics import compute_metrics  # noqa: E402
-from processes import stop  # noqa: E402
-from test_sitl_process import running  # noqa: E402
+from autopilot.timeseries import read_csv
+from gcs_tools.inprocess import RunConfig, run_in_process
+from gcs_tools.runs.metrics import compute_metrics
+from processes import stop
+from test_sitl_process import running
 
 CPU = str(min(os.sched_getaffinity(0)))  # lockstep alternates: one CPU for both is fastest
 FLIGHT_TIMEOUT_S = 240.0

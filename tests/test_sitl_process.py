@@ -22,12 +22,10 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-pytest.importorskip("sitl.plant")
-
-from autopilot.sim_link import actuator_controls  # noqa: E402
-from autopilot.sim_link_messages import encode, new_codec  # noqa: E402
-from autopilot.transport import ByteLink, MavlinkPort, TcpClientLink, UdpLink  # noqa: E402
-from processes import stop  # noqa: E402
+from autopilot.sim_link import actuator_controls
+from autopilot.sim_link_messages import encode, new_codec
+from autopilot.transport import ByteLink, MavlinkPort, TcpClientLink, UdpLink
+from processes import stop
 
 WAIT_S = 90.0  # a bound: the plant compiles (or loads) its kernels before it listens
 

@@ -12,6 +12,7 @@ from autopilot.geodesy import LocalTangentPlane
 from autopilot.sim_link import actuator_controls
 from autopilot.sim_link_messages import MSG_ID_ESC_STATUS, MSG_ID_HIL_STATE_QUATERNION, MSG_ID_ODOMETRY
 from autopilot.state import VehicleState
+from sitl.plant import Plant
 from sitl.server import SessionConfig, SimulatorSession
 
 AIRFRAME = load_airframe()
@@ -197,8 +198,7 @@ def test_rates_that_do_not_divide_are_refused(physics, sensor):
 
 
 def test_works_with_the_real_plant():
-    plant_mod = pytest.importorskip("sitl.plant")
-    plant = plant_mod.Plant(AIRFRAME)
+    plant = Plant(AIRFRAME)
     s = SimulatorSession(plant, AIRFRAME, LocalTangentPlane())
     s.handle(heartbeat())
     for k in range(50):
