@@ -4,7 +4,6 @@ from __future__ import annotations
 import io
 import json
 import re
-import sys
 from importlib import resources
 from pathlib import Path
 
@@ -166,14 +165,13 @@ def test_progress_line_is_throttled_and_plain_off_a_terminal() -> None:
     assert "\r" not in text and text.count("\n") == 1 and "sim    0.00 / 10.0 s" in text
 
 
-def test_options_the_runner_refuses_are_a_clean_error(tmp_path: Path, flights, capsys, monkeypatch) -> None:
-    def refuse(cfg, progress=None):
-        raise ValueError("plant rate 1000.0 Hz must be a whole multiple of the control rate 300.0 Hz")
-
-    monkeypatch.setattr(sys.modules["gcs_tools.inprocess"], "run_in_process", refuse)
-    rc = sim_cli.main(["demo", "step", "--in-process", "--control-rate", "300", "--out", str(tmp_path / "o")])
+def test_options_the_runner_refuses_are_a_clean_error(tmp_path: Path, capsys) -> None:
+    """The real runner refuses rates that do not divide (before it builds the plant)."""
+    rc = sim_cli.main(["demo", "step", "--in-process", "--control-rate", "300", "--duration", "0.5", "--no-figures",
+                       "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err
-    assert rc == 2 and "whole multiple" in err and "Traceback" not in err
+    assert rc == 2 and "Traceback" not in err
+    assert "plant rate 1000.0 Hz must be a whole multiple of the control rate 300.0 Hz" in err
 
 
 def test_up_refuses_a_bad_zenoh_endpoint_before_starting_anything(capsys) -> None:
