@@ -684,7 +684,8 @@ def build_parser() -> argparse.ArgumentParser:
         "(HIL_SENSOR, HIL_GPS, HIL_STATE_QUATERNION, ODOMETRY out; HIL_ACTUATOR_CONTROLS in)."))
     p.add_argument("--listen", default=DEFAULT_LISTEN, metavar="CONN",
                    help="where to serve: HOST:PORT or tcpin:HOST:PORT (TCP), udpin:HOST:PORT, "
-                        "udp:HOST:PORT, serial:DEVICE:BAUD (default: %(default)s; port 0 picks a free one)")
+                        "udp:HOST:PORT, serial:DEVICE:BAUD (default: %(default)s; port 0 picks a free one); "
+                        "tcp:HOST:PORT is refused, as it names a client that connects out")
     p.add_argument("--airframe", metavar="PATH", default=None,
                    help="airframe TOML (default: the packaged paper airframe)")
     p.add_argument("--profile", choices=PROFILES, default="ideal", help="plant profile (default: %(default)s)")
@@ -756,6 +757,9 @@ def options_from_args(args: argparse.Namespace) -> ServerOptions:
         raise ValueError(f"--seed must be an integer >= 0, got {args.seed}")
     if args.realtime and args.speed is not None and math.isinf(args.speed):
         raise ValueError("--speed max needs lockstep: drop --realtime, or give a number")
+    scheme, _, where = args.listen.strip().partition(":")
+    if scheme == "tcp":  # tcp: connects out wherever a connection string is read (octo-autopilot --sim)
+        raise ValueError(f"--listen tcp:{where} would connect out, not listen: give tcpin:{where} to serve on TCP")
     return ServerOptions(
         listen=parse_endpoint(args.listen, default_scheme="tcpin"),
         airframe_path=args.airframe, profile=args.profile, seed=args.seed,

@@ -10,6 +10,7 @@ import os
 import re
 import select
 import signal
+import socket
 import struct
 import subprocess
 import sys
@@ -330,3 +331,16 @@ def test_bad_options_exit_with_2(args):
     argv = [sys.executable, "-m", "sitl.server", *args]
     done = subprocess.run(argv, capture_output=True, text=True, timeout=WAIT_S)
     assert done.returncode == 2 and "error" in done.stderr
+
+
+def test_listen_on_tcp_colon_is_refused_with_the_listening_form():
+    """tcp: names a client: octo-sitl refuses it, naming tcpin:, and connects nowhere."""
+    with socket.socket() as server:  # where a tcp: client would connect
+        server.bind(("127.0.0.1", 0))
+        server.listen()
+        where = f"127.0.0.1:{server.getsockname()[1]}"
+        done = subprocess.run([sys.executable, "-m", "sitl.server", "--listen", f"tcp:{where}"],
+                              capture_output=True, text=True, timeout=WAIT_S)
+        assert done.returncode == 2 and "listening" not in done.stdout
+        assert f"give tcpin:{where} to serve on TCP" in done.stderr, done.stderr
+        assert select.select([server], [], [], 0)[0] == []  # no connection came in
