@@ -234,14 +234,14 @@ def parse_airframe(text: str, source: str = "<string>") -> Airframe:
         where = f"rotor[{i}]"
         if not isinstance(rt, dict):
             raise rd.fail("rotor", f"must be [[rotor]] tables, got {rotor_tables!r}"[:120], leaf="rotor")
-        pos = rd.vector(rt, f"{where}.position_m", 3)
+        x, y, z = rd.vector(rt, f"{where}.position_m", 3)
         spin = rd.get(rt, f"{where}.spin")
         if spin not in (1, -1) or isinstance(spin, bool):
             raise rd.fail(f"{where}.spin", f"must be 1 or -1, got {spin!r}")
         lower = rt.get("lower", False)
         if not isinstance(lower, bool):
             raise rd.fail(f"{where}.lower", f"must be true or false, got {lower!r}")
-        rotors.append(Rotor(position_m=pos, spin=int(spin), lower=lower))
+        rotors.append(Rotor(position_m=(x, y, z), spin=int(spin), lower=lower))
 
     airframe = Airframe(
         name=name,
@@ -273,7 +273,7 @@ def parse_airframe(text: str, source: str = "<string>") -> Airframe:
 def load_airframe(path: str | Path | None = None) -> Airframe:
     """Load an airframe TOML file; None loads the paper's vehicle shipped with the package."""
     if path is None:
-        text = resources.files("autopilot").joinpath("airframes", DEFAULT_AIRFRAME).read_text()
+        text = (resources.files("autopilot") / "airframes" / DEFAULT_AIRFRAME).read_text()
         return parse_airframe(text, source=f"<package>/airframes/{DEFAULT_AIRFRAME}")
     p = Path(path)
     try:

@@ -362,6 +362,10 @@ class LinkRunner:
     def stop(self, *_: object) -> None:
         self.running = False
 
+    def run(self) -> None:
+        """Fly until stopped, the duration is flown or the simulator is gone (each mode its own)."""
+        raise NotImplementedError
+
     def _connect(self) -> bool:
         """(Re)connect a TCP client, retrying until the simulator is up; HEARTBEAT first."""
         link = self.port.link

@@ -17,6 +17,7 @@ import math
 import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -103,13 +104,13 @@ class _DecodePlan:
     per array field), which made it about half of the lockstep exchange's decoding time.
     """
 
-    msg_class: type
+    msg_class: type[mavlink.MAVLink_message]
     unpacker: struct.Struct
     crc_extra: int
     fields: tuple[tuple[int, int, bool], ...]  # per constructor argument: (first tuple index, array length, is text)
 
     @classmethod
-    def of(cls, msg_class: type) -> _DecodePlan:
+    def of(cls, msg_class: type[mavlink.MAVLink_message]) -> _DecodePlan:
         lengths, fields = msg_class.lengths, []
         for i, order in enumerate(msg_class.orders):
             is_text = msg_class.fieldtypes[i] == "char"
@@ -148,7 +149,7 @@ class LinkCodec(mavlink.MAVLink):
         if len(payload) < size:  # MAVLink 2 trims trailing zero bytes
             payload += bytes(size - len(payload))
         t = plan.unpacker.unpack_from(payload)
-        args = [t[i] if n == 1 else list(t[i:i + n]) for i, n, _ in plan.fields]
+        args: list[Any] = [t[i] if n == 1 else list(t[i:i + n]) for i, n, _ in plan.fields]
         for j, (_, _, is_text) in enumerate(plan.fields):
             if is_text:
                 args[j] = args[j].rstrip(b"\x00")

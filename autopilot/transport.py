@@ -287,7 +287,7 @@ class UdpLink(ByteLink):
         return [self.sock.fileno()]
 
     def read(self) -> bytes:
-        chunks = []
+        chunks: list[bytes] = []
         while True:
             try:
                 data, addr = self.sock.recvfrom(_READ_CHUNK)

@@ -468,7 +468,8 @@ def _vehicle_home(vehicle: Vehicle) -> Home | None:
             vehicle.wait_for(lambda _m: vehicle.state.home is not None, HOME_WAIT_S, "HOME_POSITION")
         except VehicleError:
             return None
-    return Home(*vehicle.state.home)
+    home = vehicle.state.home
+    return None if home is None else Home(*home)
 
 
 def cmd_download(args: argparse.Namespace) -> int:
@@ -518,8 +519,8 @@ class FlyProgress:
     def line(self) -> str:
         s = self.vehicle.state
         seq = s.mission_seq
-        in_mission = seq is not None and seq < len(self.items)
-        item = f"item {seq + 1}/{len(self.items)} {self.items[seq].name}" if in_mission else "item -"
+        item = (f"item {seq + 1}/{len(self.items)} {self.items[seq].name}"
+                if seq is not None and seq < len(self.items) else "item -")
         alt = "-" if s.altitude_m is None else f"{s.altitude_m:6.2f} m"
         t_sim = "-" if s.t_sim_s is None else f"{s.t_sim_s:7.2f} s"
         return (f"  {item:<24} {s.mode:<14} {'armed' if s.armed else 'disarmed':<8} "
@@ -1044,7 +1045,7 @@ def cmd_record(args: argparse.Namespace) -> int:
                          "rows": st.rows, "incomplete_rows": st.incomplete_rows, "rejected": st.rejected,
                          "samples": st.samples}
     metrics["airframe"] = {"name": airframe.name, "source": airframe.source}
-    artefacts = [csv_path, write_metrics(out / "metrics.json", metrics)]
+    artefacts: list[Path | str] = [csv_path, write_metrics(out / "metrics.json", metrics)]
     if tlog_path is not None:
         artefacts.append(f"{tlog_path} ({tlog.messages} MAVLink messages)")
     if args.figures:

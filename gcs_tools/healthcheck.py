@@ -50,7 +50,7 @@ def simulated_time_advances(host: str, port: int, timeout_s: float) -> tuple[boo
                 last = msg.time_boot_ms
                 if last > first:
                     return True, f"stepping: simulated time {first / 1e3:.3f} -> {last / 1e3:.3f} s"
-    if first is None:
+    if first is None or last is None:  # both are set at the first ATTITUDE
         return False, f"no ATTITUDE on {host}:{port} in {timeout_s:g} s (autopilot down or not flying a tick)"
     return False, f"simulated time stuck at {last / 1e3:.3f} s for {timeout_s:g} s (simulator link not stepping)"
 

@@ -135,8 +135,8 @@ class MissionItem:
                     x: float = 0.0, y: float = 0.0, z: float = 0.0, **kw: int) -> MissionItem:
         """An item from natural units: x, y in degrees (global) or metres (local); NaN = unset."""
         scale = xy_scale(frame)
-        p = list(params) + [0.0] * (4 - len(params))
-        return cls(command, frame, *p[:4], x=to_wire(x, scale), y=to_wire(y, scale), z=z, **kw)
+        p1, p2, p3, p4 = (list(params) + [0.0] * 4)[:4]
+        return cls(command, frame, p1, p2, p3, p4, x=to_wire(x, scale), y=to_wire(y, scale), z=z, **kw)
 
     @classmethod
     def from_message(cls, msg: Any) -> MissionItem:
@@ -448,12 +448,12 @@ def read_wpl(path: str | Path, flavour: str = "spec", home_item: str = "auto") -
             if frame not in mavlink.enums["MAV_FRAME"] or frame >= mavlink.MAV_FRAME_ENUM_END:
                 raise ValueError(f"frame {frame} is not a MAV_FRAME")
             command = _wpl_int(parts[3], "command", 0, 65535)
-            params = [_wpl_float(parts[4 + i], f"param{i + 1}") for i in range(4)]
+            p1, p2, p3, p4 = (_wpl_float(parts[4 + i], f"param{i + 1}") for i in range(4))
             x = _xy_wire(parts[8], command, frame, flavour)
             y = _xy_wire(parts[9], command, frame, flavour)
             z = _wpl_float(parts[10], "z")
             autocontinue = _wpl_int(parts[11], "autocontinue", 0, 1)
-            items.append(MissionItem(command, frame, *params, x=x, y=y, z=z, current=current,
+            items.append(MissionItem(command, frame, p1, p2, p3, p4, x=x, y=y, z=z, current=current,
                                      autocontinue=autocontinue))
         except ValueError as exc:
             raise MissionFileError(f"{where}: {exc}") from None
@@ -517,7 +517,7 @@ def _plan_item(item: Any, where: str) -> MissionItem:
     try:
         # QGroundControl uploads params[4] and [5] x 1e7 whatever the frame (PlanManager).
         x, y = (to_wire(v, 1e7) for v in p[4:6])
-        return MissionItem(command, frame, *p[:4], x=x, y=y, z=p[6], autocontinue=int(auto))
+        return MissionItem(command, frame, p[0], p[1], p[2], p[3], x=x, y=y, z=p[6], autocontinue=int(auto))
     except ValueError as exc:
         raise MissionFileError(f"{where}: {exc}") from None
 

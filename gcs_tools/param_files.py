@@ -86,7 +86,7 @@ def check_value(value: float, param_type: int | None) -> str | None:
     """Why `value` cannot be a parameter of `param_type` (None: no type known), or None."""
     if not math.isfinite(value):
         return f"{value} is not a finite number"
-    if param_type in INT_RANGES:
+    if param_type is not None and param_type in INT_RANGES:
         lo, hi = INT_RANGES[param_type]
         if value != int(value):
             return f"{value!r} is not an integer, as type {param_type} ({_type_name(param_type)}) needs"
@@ -128,6 +128,8 @@ def parse_params(text: str, source: str = "<text>") -> ParamFile:
     fmt: str | None = None
     entries: list[ParamEntry] = []
     first_line: dict[str, int] = {}
+    ids: tuple[int | None, int | None]  # (None, None) in MAVProxy files
+    param_type: int | None
     for n, raw in enumerate(text.splitlines(), start=1):
         fields = _data_fields(raw)
         if not fields:

@@ -107,6 +107,9 @@ class Recorder:
             return
         topic = payload.get("topic")
         with self._lock:
+            if not isinstance(topic, str):  # not one of the bridge's payloads
+                self.stats.rejected += 1
+                return
             self.stats.samples[topic] = self.stats.samples.get(topic, 0) + 1
             if topic == "status":
                 self._status(payload)

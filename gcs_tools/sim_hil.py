@@ -40,7 +40,7 @@ import numpy as np
 
 from autopilot.sim_link_loop import STALE_AFTER_S
 from gcs_tools.launcher import ChildSpec, Stack
-from sitl.link_budget import ESC_RATE_HZ, FIT_UTILISATION, GPS_RATE_HZ, simulator_link
+from sitl.link_budget import ESC_RATE_HZ, FIT_UTILISATION, GPS_RATE_HZ, Budget, simulator_link
 from sitl.serial_line import LineModel, SerialLineEmulator
 
 PHYSICS_RATE_HZ = 1000.0
@@ -104,7 +104,7 @@ def choose_sensor_rate(cfg: HilConfig) -> float:
     raise BudgetRefused(refusal(cfg, cfg.budget(min(CANDIDATE_SENSOR_RATES[1], cfg.control_rate_hz)).report()))
 
 
-def _fastest_fit(baud: int, esc: float, gps: float) -> tuple[float, float, object] | None:
+def _fastest_fit(baud: int, esc: float, gps: float) -> tuple[float, float, Budget] | None:
     """(sensor rate, control rate, budget) of the fastest candidates that fit, or None."""
     for sensor in CANDIDATE_SENSOR_RATES:
         if sensor < max(esc, gps):  # octo-sitl sends ESC_STATUS and HIL_GPS with a state
@@ -299,7 +299,7 @@ def run_hil(cfg: HilConfig, out_dir: Path, out: TextIO = sys.stderr) -> dict:
 
 def run_sitl_on_device(cfg: HilConfig, out: TextIO = sys.stderr) -> int:
     """Real hardware: the plant alone, in real time, on a real serial port, after the budget check."""
-    device, _, baud_text = cfg.sitl_serial.rpartition(":")
+    device, _, baud_text = (cfg.sitl_serial or "").rpartition(":")
     if not device or not baud_text.isdigit():
         raise ValueError(f"--sitl-serial must be DEVICE:BAUD, got {cfg.sitl_serial!r}")
     cfg.baud = int(baud_text)
@@ -315,4 +315,5 @@ def run_sitl_on_device(cfg: HilConfig, out: TextIO = sys.stderr) -> int:
             dead = stack.wait_any()
         except KeyboardInterrupt:
             return 0
+        assert dead is not None  # no timeout: it returns only when a child exits
         raise stack.failure(dead, "exited")

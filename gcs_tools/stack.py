@@ -102,10 +102,10 @@ LOCKSTEP_SPIN_US = 300.0  # longer than the peer's compute per exchange (~60 us)
 def lockstep_placement(cpus: set[int] | None = None) -> LockstepPlacement:
     """A core each, polling, when there are two (measured: 14.5-16x real time for the circle
     against 9x on one shared core); otherwise one shared core, sleeping."""
-    cpus = sorted(os.sched_getaffinity(0) if cpus is None else cpus)
-    if len(cpus) >= 2:
-        return LockstepPlacement(cpus[0], cpus[1], LOCKSTEP_SPIN_US)
-    return LockstepPlacement(cpus[0] if cpus else None, cpus[0] if cpus else None, 0.0)
+    allowed = sorted(os.sched_getaffinity(0) if cpus is None else cpus)
+    if len(allowed) >= 2:
+        return LockstepPlacement(allowed[0], allowed[1], LOCKSTEP_SPIN_US)
+    return LockstepPlacement(allowed[0] if allowed else None, allowed[0] if allowed else None, 0.0)
 
 
 def shared_lockstep_core(instance: int = 0, cpus: set[int] | None = None) -> int | None:
@@ -113,8 +113,8 @@ def shared_lockstep_core(instance: int = 0, cpus: set[int] | None = None) -> int
     the N-th allowed core (wrapping), so several vehicles spread over the machine. Sharing a
     core makes their exchange cheap (measured: the demo at 3.0-3.9x real time against 2.6x
     unpinned) and leaves the other cores to the bridge and the ground station."""
-    cpus = sorted(os.sched_getaffinity(0) if cpus is None else cpus)
-    return cpus[instance % len(cpus)] if cpus else None
+    allowed = sorted(os.sched_getaffinity(0) if cpus is None else cpus)
+    return allowed[instance % len(allowed)] if allowed else None
 
 
 @dataclass

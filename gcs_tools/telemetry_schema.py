@@ -197,7 +197,7 @@ def _statustext(msg: Any) -> Fields:
 
 
 # MAVLink message type -> (topic, time stamp or None, fields). Docs: docs/ZENOH.md.
-TELEMETRY: dict[str, tuple[str, Callable[[Any], float] | None, Callable[[Any], Fields]]] = {
+TELEMETRY: dict[str, tuple[str, Callable[[Any], float | None] | None, Callable[[Any], Fields]]] = {
     "LOCAL_POSITION_NED": ("position", _ms, _position),
     "ATTITUDE": ("attitude", _ms, _attitude),
     "POSITION_TARGET_LOCAL_NED": ("reference", _ms, _reference),

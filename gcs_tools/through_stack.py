@@ -88,14 +88,15 @@ def run_through_stack(cfg: RunConfig, out_dir: Path, progress: Callable[[float, 
         *(["--airframe", cfg.airframe_path] if cfg.airframe_path else [])])
 
     # Progress: the plant's simulated time (its status lines) since the mission started.
-    clock = {"sim": 0.0, "start": None}
+    clock: dict[str, float | None] = {"sim": 0.0, "start": None}
 
     def on_sitl_line(line: str) -> None:
         m = STATUS_TIME.search(line)
         if m:
-            clock["sim"] = float(m.group(1))
-            if progress is not None and clock["start"] is not None:
-                progress(max(0.0, min(clock["sim"] - clock["start"], duration)), duration)
+            clock["sim"] = sim = float(m.group(1))
+            start = clock["start"]
+            if progress is not None and start is not None:
+                progress(max(0.0, min(sim - start, duration)), duration)
 
     def on_fly_line(line: str) -> None:
         if clock["start"] is None and "start" in line.lower():

@@ -164,8 +164,10 @@ class TelemetryBridge:
                 schema.raw_key(sysid), encoding=zenoh.Encoding.APPLICATION_OCTET_STREAM,
                 congestion_control=TELEMETRY_QOS.congestion, priority=TELEMETRY_QOS.priority,
                 express=TELEMETRY_QOS.express)
-            v.queryable = self.session.declare_queryable(f"{schema.KEY_ROOT}/{sysid}/**",
-                                                         lambda q, v=v: self._answer(q, v))
+
+            def answer(query: zenoh.Query, v: VehicleChannel = v) -> None:
+                self._answer(query, v)
+            v.queryable = self.session.declare_queryable(f"{schema.KEY_ROOT}/{sysid}/**", answer)
             self.log(f"vehicle {sysid} seen")
         return v
 

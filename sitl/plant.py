@@ -42,6 +42,11 @@ class NoiseSigma:
 NOISE_SIGMA = NoiseSigma()
 
 
+def _noise_sigmas(nz: NoiseSigma) -> np.ndarray:
+    """The 12 error sigmas: position, velocity, attitude, rates, 3 axes each."""
+    return np.repeat([nz.position_m, nz.velocity_m_s, nz.attitude_rad, nz.rates_rad_s], 3)
+
+
 class Plant:
     """Coaxial octorotor with a ground plane; fixed-step RK4 at `rate_hz` (1 kHz default)."""
 
@@ -95,21 +100,17 @@ class Plant:
         self.step_count = 0
         self.rng = np.random.default_rng(self.seed)
         self._noise_state = np.zeros(12)  # position, velocity, attitude, rates errors
-        self._noise_t = None
+        self._noise_t: float | None = None
         if self.noise is not None:  # start from the stationary distribution
-            self._noise_state = self.rng.normal(0.0, 1.0, 12) * self._noise_sigmas()
+            self._noise_state = self.rng.normal(0.0, 1.0, 12) * _noise_sigmas(self.noise)
 
-    def _noise_sigmas(self) -> np.ndarray:
-        nz = self.noise
-        return np.repeat([nz.position_m, nz.velocity_m_s, nz.attitude_rad, nz.rates_rad_s], 3)
-
-    def _estimate_error(self) -> np.ndarray:
+    def _estimate_error(self, nz: NoiseSigma) -> np.ndarray:
         """Advance the Gauss-Markov errors to the current time: n ← a n + √(1−a²) σ w, a = e^(−Δt/τ)."""
         t = self.t
         if self._noise_t is not None and t > self._noise_t:
-            a = np.exp(-(t - self._noise_t) / self.noise.correlation_time_s)
+            a = np.exp(-(t - self._noise_t) / nz.correlation_time_s)
             self._noise_state = a * self._noise_state + np.sqrt(1.0 - a * a) * \
-                self._noise_sigmas() * self.rng.normal(0.0, 1.0, 12)
+                _noise_sigmas(nz) * self.rng.normal(0.0, 1.0, 12)
         self._noise_t = t
         return self._noise_state
 
@@ -145,7 +146,7 @@ class Plant:
         x = self.truth_array()
         if self.noise is None:
             return x
-        err = self._estimate_error()
+        err = self._estimate_error(self.noise)
         x[0:6] += err[0:6]
         dq = 0.5 * err[6:9]  # small-angle attitude error
         q = x[6:10]

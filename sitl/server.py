@@ -337,13 +337,13 @@ class SimulatorSession:
             self._last_landed, self._last_landed_usec = landed, t_us
         sensors_due = [m for m in (MSG_ID_HIL_SENSOR, MSG_ID_HIL_GPS, MSG_ID_HIL_STATE_QUATERNION) if self._due(m)]
         truth = plant.truth() if sensors_due else None  # the full record (specific force) only when used
-        if MSG_ID_HIL_SENSOR in sensors_due:
+        if truth is not None and MSG_ID_HIL_SENSOR in sensors_due:
             out.append(self._hil_sensor(truth, t_us))
-        if MSG_ID_HIL_GPS in sensors_due:
+        if truth is not None and MSG_ID_HIL_GPS in sensors_due:
             out.append(hil.hil_gps(self.sensors.gps(truth), t_us))
         if self._due(MSG_ID_ODOMETRY):
             out.append(hil.odometry(estimate, t_us, self.reset_counter))
-        if MSG_ID_HIL_STATE_QUATERNION in sensors_due:
+        if truth is not None and MSG_ID_HIL_STATE_QUATERNION in sensors_due:
             out.append(hil.hil_state_quaternion(truth, t_us, self.ltp))
         return out
 
@@ -452,6 +452,12 @@ class ServerOptions:
         if self.speed is None:
             self.speed = 1.0 if self.realtime else math.inf
 
+    @property
+    def pace(self) -> float:
+        """`speed` as resolved at construction (a float, never None)."""
+        assert self.speed is not None
+        return self.speed
+
 
 class SimulatorServer:
     """The I/O loop around a SimulatorSession: link, clocks, heartbeats, status, log."""
@@ -473,7 +479,7 @@ class SimulatorServer:
         self._batch_sent = False
         self._send_at = 0.0  # lockstep: the pending state goes out at this wall time (pacing)
         self._logged_k = -1
-        self.pacer = LockstepPacer(options.speed, options.max_lag_s)
+        self.pacer = LockstepPacer(options.pace, options.max_lag_s)
         self._problems_shown = self.problem_counts()
 
     def stop(self, *_: object) -> None:
@@ -634,7 +640,7 @@ class SimulatorServer:
 
     def _run_realtime(self) -> None:
         s = self.session
-        step_s = 1.0 / (self.options.rate_hz * self.options.speed)
+        step_s = 1.0 / (self.options.rate_hz * self.options.pace)
         max_lag_s = max(self.options.max_lag_s, step_s)
         next_step: float | None = None
         catching_up = False
@@ -805,7 +811,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, server.stop)
     signal.signal(signal.SIGTERM, server.stop)
     signal.signal(signal.SIGUSR1, lambda *_: server.print(server.status_line()))
-    mode = f"real time x{opts.speed:g}" if opts.realtime else f"lockstep, speed {format_speed(opts.speed)}"
+    mode = f"real time x{opts.pace:g}" if opts.realtime else f"lockstep, speed {format_speed(opts.pace)}"
     # The first stdout line names the address actually bound (useful with port 0).
     print(f"{PROG}: listening on {link.describe()} ({mode}, physics {opts.rate_hz:g} Hz, "
           f"sensors {opts.sensor_rate_hz:g} Hz, profile {opts.profile}, airframe {airframe.name})", flush=True)

@@ -28,12 +28,12 @@ class LandDetector:
     """Landed / in the air from the state and the commanded collective (simulated time)."""
 
     def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
         self.landed = True  # power-up on the ground
         self.ground_down: float | None = None
         self._low_since: float | None = None
-
-    def reset(self) -> None:
-        self.__init__()
 
     def update(self, t: float, position: np.ndarray, velocity: np.ndarray, collective_N: float,
                weight_N: float, floor_share: float, armed: bool) -> bool:

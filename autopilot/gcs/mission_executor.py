@@ -204,7 +204,7 @@ class Wait(Phase):
         self.seconds = seconds
         self.reached = reached
 
-    def build(self, ref: np.ndarray, ctx: Context) -> segments.Hold:
+    def build(self, ref: np.ndarray, ctx: Context) -> segments.Hold | segments.Quintic:  # HoldForever brakes
         return segments.Hold(ref)
 
     def finished(self, t: float, ctx: Context) -> bool:

@@ -216,8 +216,8 @@ class Telemetry:
             return M.MAVLink_actuator_output_status_message(us, min(len(values), 32), actuator)
         if msg_id == ID_DEBUG_FLOAT_ARRAY:
             data = np.concatenate((out[L["sliding"]], out[L["gammas"]], out[L["errors"]], out[L["wrench"]]))
-            values = [float(x) for x in data] + [0.0] * (DEBUG_ARRAY_LEN - len(data))
-            return M.MAVLink_debug_float_array_message(us, DEBUG_ARRAY_NAME.encode(), DEBUG_ARRAY_ID, values)
+            floats = [float(x) for x in data] + [0.0] * (DEBUG_ARRAY_LEN - len(data))
+            return M.MAVLink_debug_float_array_message(us, DEBUG_ARRAY_NAME.encode(), DEBUG_ARRAY_ID, floats)
         raise ValueError(f"message {msg_id} is not built from a tick")
 
 

@@ -19,7 +19,7 @@ import json
 import math
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -30,6 +30,9 @@ from matplotlib.ticker import MaxNLocator
 from autopilot.airframe import Airframe, AirframeError, load_airframe
 from autopilot.timeseries import read_csv
 from gcs_tools.runs.metrics import flight_phases, rms_window, wrap_angle
+
+if TYPE_CHECKING:
+    from mpl_toolkits.mplot3d.axes3d import Axes3D
 
 DPI = 120
 MAX_POINTS = 2000  # per plotted line
@@ -126,7 +129,7 @@ def _channels(c: Columns) -> dict[str, tuple[np.ndarray, np.ndarray, str]]:
     }
 
 
-def _plot(ax: Axes, t: np.ndarray, y: np.ndarray, *args: object, **kwargs: object) -> None:
+def _plot(ax: Axes, t: np.ndarray, y: np.ndarray, *args: Any, **kwargs: Any) -> None:
     ax.plot(*decimate(t, np.asarray(y, dtype=float)), *args, **kwargs)
 
 
@@ -182,10 +185,13 @@ def errors(c: Columns, title: str, subtitle: str, window: tuple[float, float] | 
     inside = np.zeros(len(t), bool) if window is None else (t >= window[0]) & (t <= window[1])
     spans = flight_phases(c)
     shaded = []  # (start, end, label): the landing, and the ground after touchdown
-    if spans["landing"] is not None:
-        shaded.append((t[spans["landing"][0]], t[min(spans["landing"][1], len(t) - 1)], "landing"))
-    if spans["flight"][1] < len(t):
-        shaded.append((t[spans["flight"][1]], t[-1], "on the ground"))
+    landing = spans["landing"]
+    if landing is not None:
+        shaded.append((t[landing[0]], t[min(landing[1], len(t) - 1)], "landing"))
+    flight = spans["flight"]
+    assert flight is not None  # always a range; only the phases in it may be None
+    if flight[1] < len(t):
+        shaded.append((t[flight[1]], t[-1], "on the ground"))
     for ax, (key, (value, ref, label)) in zip(axes, _channels(c).items()):
         err = np.abs(wrap_angle(ref - value) if key == "yaw" else ref - value)
         unit = label.split(" (")[1].rstrip(")")
@@ -233,7 +239,7 @@ def thrusts(c: Columns, title: str, subtitle: str, thrust_max_N: float | None,
     return fig
 
 
-def _equal_3d(ax: Axes, xs: np.ndarray, ys: np.ndarray, zs: np.ndarray) -> None:
+def _equal_3d(ax: Axes3D, xs: np.ndarray, ys: np.ndarray, zs: np.ndarray) -> None:
     """Axes limits and box of one metre the same length on all three axes."""
     lo = np.array([np.nanmin(xs), np.nanmin(ys), np.nanmin(zs)])
     hi = np.array([np.nanmax(xs), np.nanmax(ys), np.nanmax(zs)])
@@ -250,11 +256,12 @@ def path_3d(c: Columns, title: str, subtitle: str) -> Figure:
     against the dashed reference (Fig. 6)."""
     fig = _new_figure(12, 6.5)
     grid = fig.add_gridspec(1, 2, width_ratios=(0.8, 1.2))
-    ax3 = fig.add_subplot(grid[0, 0], projection="3d")
+    ax3 = cast("Axes3D", fig.add_subplot(grid[0, 0], projection="3d"))
     top = fig.add_subplot(grid[0, 1])
     step = max(1, len(c["t"]) // MAX_POINTS)
-    lines = (((c["x"], c["y"], -c["z"]), dict(color="C0", ls="-", lw=1.5), "vehicle"),
-             ((c["x_ref"], c["y_ref"], -c["z_ref"]), dict(color="k", ls="--", lw=1.2), "reference"))
+    lines: tuple[tuple[tuple[np.ndarray, ...], dict[str, Any], str], ...] = (
+        ((c["x"], c["y"], -c["z"]), dict(color="C0", ls="-", lw=1.5), "vehicle"),
+        ((c["x_ref"], c["y_ref"], -c["z_ref"]), dict(color="k", ls="--", lw=1.2), "reference"))
     for (xs, ys, zs), style, label in lines:
         ax3.plot(xs[::step], ys[::step], zs[::step], label=label, **style)
         top.plot(ys[::step], xs[::step], label=label, **style)
