@@ -38,9 +38,21 @@ from gcs_tools import missions as ms
 from gcs_tools import param_files as pf
 from gcs_tools import telemetry_schema as schema
 from gcs_tools.recorder import TLOG_NAME, Recorder, TlogWriter, guess_case
-from gcs_tools.vehicle import (AUTOPILOT_COMPONENT_ID, DEFAULT_CONNECT, SCRIPT_SYSTEM_ID, CommandError, LinkError,
-                               Param, ParamRefused, ProgressEvent, Vehicle, VehicleError, VehicleTimeout, open_mavlink,
-                               with_instance)
+from gcs_tools.vehicle import (
+    AUTOPILOT_COMPONENT_ID,
+    DEFAULT_CONNECT,
+    SCRIPT_SYSTEM_ID,
+    CommandError,
+    LinkError,
+    Param,
+    ParamRefused,
+    ProgressEvent,
+    Vehicle,
+    VehicleError,
+    VehicleTimeout,
+    open_mavlink,
+    with_instance,
+)
 from gcs_tools.zenoh_bridge import TelemetryBridge, open_session, request_streams, run_bridge, zenoh_config
 
 PROG = "octo-gcs"
@@ -456,7 +468,8 @@ def _vehicle_home(vehicle: Vehicle) -> Home | None:
             vehicle.wait_for(lambda _m: vehicle.state.home is not None, HOME_WAIT_S, "HOME_POSITION")
         except VehicleError:
             return None
-    return Home(*vehicle.state.home)
+    home = vehicle.state.home
+    return None if home is None else Home(*home)
 
 
 def cmd_download(args: argparse.Namespace) -> int:
@@ -474,7 +487,8 @@ def cmd_download(args: argparse.Namespace) -> int:
             ms.write_wpl(args.out, items, home=home, flavour=args.flavour)
         except OSError as exc:
             raise CliError(f"cannot write {args.out}: {exc.strerror}") from None
-        print(f"wrote {len(items)} items to {args.out}" + ("" if home else " (no home line: the vehicle sent no HOME_POSITION)"))
+        print(f"wrote {len(items)} items to {args.out}"
+              + ("" if home else " (no home line: the vehicle sent no HOME_POSITION)"))
     return 0
 
 
@@ -505,7 +519,8 @@ class FlyProgress:
     def line(self) -> str:
         s = self.vehicle.state
         seq = s.mission_seq
-        item = f"item {seq + 1}/{len(self.items)} {self.items[seq].name}" if seq is not None and seq < len(self.items) else "item -"
+        item = (f"item {seq + 1}/{len(self.items)} {self.items[seq].name}"
+                if seq is not None and seq < len(self.items) else "item -")
         alt = "-" if s.altitude_m is None else f"{s.altitude_m:6.2f} m"
         t_sim = "-" if s.t_sim_s is None else f"{s.t_sim_s:7.2f} s"
         return (f"  {item:<24} {s.mode:<14} {'armed' if s.armed else 'disarmed':<8} "
@@ -1030,7 +1045,7 @@ def cmd_record(args: argparse.Namespace) -> int:
                          "rows": st.rows, "incomplete_rows": st.incomplete_rows, "rejected": st.rejected,
                          "samples": st.samples}
     metrics["airframe"] = {"name": airframe.name, "source": airframe.source}
-    artefacts = [csv_path, write_metrics(out / "metrics.json", metrics)]
+    artefacts: list[Path | str] = [csv_path, write_metrics(out / "metrics.json", metrics)]
     if tlog_path is not None:
         artefacts.append(f"{tlog_path} ({tlog.messages} MAVLink messages)")
     if args.figures:

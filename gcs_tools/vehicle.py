@@ -36,8 +36,7 @@ if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # mavutil was imported befor
 
 from gcs_tools.missions import MissionItem, command_name, numbered  # noqa: E402
 from gcs_tools.param_files import float32, value_text  # noqa: E402
-from gcs_tools.telemetry_schema import (  # noqa: E402
-    PX4_MAIN_AUTO, PX4_SUB_MISSION, enum_name, mode_name)
+from gcs_tools.telemetry_schema import PX4_MAIN_AUTO, PX4_SUB_MISSION, enum_name, mode_name  # noqa: E402
 
 DEFAULT_CONNECT = "udpin:127.0.0.1:14540"  # the autopilot's API endpoint (PX4 SITL style)
 SCRIPT_SYSTEM_ID = 245  # MAVSDK's id for a ground script; ground stations use 255
@@ -725,7 +724,8 @@ class Vehicle:
                     and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID):
                 found.append(msg.get_srcSystem())
             return bool(found)
-        what = f"HEARTBEAT from an autopilot{'' if self.target_system is None else f' with system id {self.target_system}'}"
+        of = "" if self.target_system is None else f" with system id {self.target_system}"
+        what = f"HEARTBEAT from an autopilot{of}"
         try:
             self.wait_for(is_autopilot, timeout, what)
         except VehicleTimeout:
@@ -787,7 +787,8 @@ class Vehicle:
 
     def set_mode(self, main: int, sub: int = 0) -> None:
         """DO_SET_MODE with a PX4 main/sub mode (p1 custom-mode flag, armed bit as last seen)."""
-        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.state.armed else 0)
+        armed = mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.state.armed else 0
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | armed
         self.command(mavlink.MAV_CMD_DO_SET_MODE, base, main, sub)
 
     def start_mission(self) -> None:

@@ -10,18 +10,23 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot.absmc import AbsmcController
 from autopilot.airframe import load_airframe
 from autopilot.loop_stats import LoopStats
 from autopilot.references import StepReference
-from autopilot.sim_link_loop import (FAILSAFE_HOLD_S, MAX_DT_FACTOR, DeadlineScheduler, FlightLoop,
-                                     ReferenceTable, hover_command)
+from autopilot.sim_link_loop import (
+    FAILSAFE_HOLD_S,
+    MAX_DT_FACTOR,
+    DeadlineScheduler,
+    FlightLoop,
+    ReferenceTable,
+    hover_command,
+)
 from autopilot.sim_link_messages import MSG_ID_HIL_SENSOR, MSG_ID_HIL_STATE_QUATERNION
 from autopilot.state import VehicleState
 from autopilot.transport import MavlinkPort, TcpServerLink
-from sitl import hil_messages as hil
 from processes import free_port, stop
-
-absmc = pytest.importorskip("autopilot.absmc")
+from sitl import hil_messages as hil
 
 AIRFRAME = load_airframe()
 WAIT_S = 90.0  # a bound: the plant compiles (or loads) its kernels before it listens
@@ -30,7 +35,7 @@ BAD = np.r_[np.nan, REST[1:]]
 
 
 def controller():
-    return absmc.AbsmcController(AIRFRAME)
+    return AbsmcController(AIRFRAME)
 
 
 # --- the loop logic, without sockets -------------------------------------------------------
