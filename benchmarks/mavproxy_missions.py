@@ -8,7 +8,8 @@ MAVProxy is not a dependency (install it anywhere: `pip install MAVProxy`). The 
 stdin as a user would type (`wp load FILE`, `arm throttle`, `long MISSION_START 0 0`), and
 watches the vehicle on the API port. For each of step/circle x local/global x
 spec/qgc/mavproxy it prints what MAVProxy and the vehicle said and how it ended: "flew"
-(mission complete, landed, disarmed), "refused" (upload or arming refused with a text), or
+(mission complete, landed, disarmed), "refused" (upload or arming refused with a text; the
+mission is cleared before each file, so nothing else flies instead), or
 "STUCK" (armed on the ground 20 s after the start: the failure this checks for).
 """
 from __future__ import annotations
@@ -49,7 +50,7 @@ class Watcher(threading.Thread):
         while self.running:
             try:
                 data = self.sock.recv(65535)
-            except (TimeoutError, socket.timeout):
+            except TimeoutError:
                 continue
             for m in self.parser.parse_buffer(data) or []:
                 kind = m.get_type()
@@ -106,6 +107,8 @@ def main() -> int:
             watcher.texts.clear()
             watcher.complete = False
             mark = len(mav_log.read_text(errors="replace"))
+            say("wp clear")  # a refused upload leaves the previous mission: do not fly that one
+            time.sleep(2.0)
             say(f"wp load {path}")
             time.sleep(3.0)
             say("arm throttle")
@@ -123,6 +126,8 @@ def main() -> int:
                     break
                 if not watcher.armed and time.monotonic() - start > 5.0 and not watcher.complete and watcher.on_ground:
                     break  # refused, or disarmed by itself: the texts say which
+            if any(t.startswith("Mission rejected") for t in watcher.texts) and outcome != "STUCK":
+                outcome = "refused"
             said = mav_log.read_text(errors="replace")[mark:]
             mp_lines = [line.strip() for line in said.splitlines()
                         if any(k in line for k in ("waypoint", "Mission", "denied", "ACK", "refused", "Got MISSION"))]

@@ -38,7 +38,7 @@ def measure(speed: str, seconds: float, instance: int) -> float | None:
             while time.monotonic() - start < UP_BOUND_S + seconds:
                 try:
                     data = sock.recv(65535)
-                except (TimeoutError, socket.timeout):
+                except TimeoutError:
                     continue
                 now = time.monotonic()
                 for m in parser.parse_buffer(data) or []:
@@ -62,7 +62,8 @@ def measure(speed: str, seconds: float, instance: int) -> float | None:
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--seconds", type=float, default=120.0, help="wall seconds measured per speed (default: %(default)s)")
+    p.add_argument("--seconds", type=float, default=120.0,
+                   help="wall seconds measured per speed (default: %(default)s)")
     p.add_argument("--speeds", default="1,2,max", help="speeds to try, comma-separated (default: %(default)s)")
     p.add_argument("--instance", type=int, default=180, help="octo-sim up --instance (default: %(default)s)")
     args = p.parse_args()
