@@ -110,6 +110,7 @@ PROG = "octo-sitl"
 DEFAULT_LISTEN = "tcpin:127.0.0.1:4560"
 PROFILES = ("ideal", "realistic")
 HEARTBEAT_PERIOD_S = 1.0
+PROBLEM_CHECK_S = 0.5  # how often the status line looks for moved problem counters
 # ESC telemetry rate: the spec recommends ~10 Hz for ESC_STATUS; 50 Hz resolves motor
 # transients of the realistic profile (tau = 20 ms) and keeps two of every 10 exchanges'
 # messages off the lockstep hot path. SET_MESSAGE_INTERVAL can ask for every step.
@@ -481,6 +482,7 @@ class SimulatorServer:
         self._logged_k = -1
         self.pacer = LockstepPacer(options.pace, options.max_lag_s)
         self._problems_shown = self.problem_counts()
+        self._next_problem_check = 0.0
 
     def stop(self, *_: object) -> None:
         self.running = False
@@ -588,6 +590,9 @@ class SimulatorServer:
     def _status(self, now: float) -> None:
         """The short line every --status-interval, and at once (at most once a second) when a
         problem counter moves."""
+        if now < self._next_problem_check and now < self._next_status:
+            return  # the loop passes here every exchange: look at the counters twice a second
+        self._next_problem_check = now + PROBLEM_CHECK_S
         problems = self.problem_counts()
         moved = problems != self._problems_shown and now >= self._next_status - self.options.status_interval_s + 1.0
         if now >= self._next_status or moved:
