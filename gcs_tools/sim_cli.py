@@ -374,10 +374,11 @@ def summary(metrics: dict[str, Any]) -> str:
         f"simulated {metrics['sim_seconds']:.2f} s in {metrics['wall_seconds']:.2f} s wall: "
         f"{_fmt(metrics['real_time_factor'], '.1f', '-')}x real time",
     ]
-    if "phases" in metrics:
-        from gcs_tools.runs.metrics import describe_phases
+    phases = metrics.get("phases", {})
+    if any(phases.get(name, {}).get("start_s") is not None for name in ("takeoff", "landing")):
+        from gcs_tools.runs.metrics import describe_phases  # a mission flown from the ground and landed
 
-        lines.append(describe_phases(metrics))
+        lines.append(describe_phases(metrics) + " (RMS over each whole phase)")
     return "\n".join(lines)
 
 
