@@ -1,7 +1,8 @@
 """Lockstep at a speed factor: when the next state may go out (PX4_SIM_SPEED_FACTOR).
 
-Lockstep alone runs as fast as the two processes answer each other (4-5x real time for an
-idle vehicle here), so a ground station would watch a vehicle living at 5x. PX4's SITL
+Lockstep alone runs as fast as the two processes answer each other (several times real
+time for an idle vehicle; docs/DESIGN.md), so a ground station would watch a vehicle live
+that much faster. PX4's SITL
 runs lockstep at speed factor 1 unless told otherwise; `LockstepPacer` gives the plant the
 same: the state at simulated time t goes out no earlier than wall0 + (t - t0) / speed, from
 the first state of the connection. Measured from that one origin, the pace does not drift

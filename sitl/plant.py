@@ -82,8 +82,8 @@ class Plant:
 
     def warm_up(self) -> None:
         """Compile (or load from numba's cache) the physics kernels now, then start over at rest:
-        the first step of a flight must not pause for seconds (10-20 s on a busy machine with a
-        cold cache) while an autopilot waits for its state."""
+        the first step of a flight must not pause for a cold compile while an autopilot waits
+        for its state (docs/DESIGN.md, "The first flight cannot race")."""
         self.step(np.zeros(self.airframe.n_rotors), 1)
         self.measured_array()
         self.reset()
