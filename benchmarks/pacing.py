@@ -11,12 +11,11 @@ from __future__ import annotations
 
 import argparse
 import signal
-import socket
 import subprocess
 import sys
 import time
 
-from pymavlink.dialects.v20 import common as mavlink
+from gcs_tools.udp_listen import udp_messages
 
 SETTLE_S = 5.0
 UP_BOUND_S = 180.0
@@ -27,27 +26,17 @@ def measure(speed: str, seconds: float, instance: int) -> float | None:
     argv = [sys.executable, "-m", "gcs_tools.sim_cli", "up", "--instance", str(instance), "--speed", speed,
             "--no-bridge"]
     proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    parser = mavlink.MAVLink(None)
     stamps: list[tuple[float, float]] = []
     try:
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-            sock.bind(("127.0.0.1", 14540 + instance))
-            sock.settimeout(0.5)
-            start = time.monotonic()
-            first: float | None = None
-            while time.monotonic() - start < UP_BOUND_S + seconds:
-                try:
-                    data = sock.recv(65535)
-                except TimeoutError:
-                    continue
-                now = time.monotonic()
-                for m in parser.parse_buffer(data) or []:
-                    if m.get_type() == "ATTITUDE":
-                        first = now if first is None else first
-                        if now - first >= SETTLE_S:
-                            stamps.append((now, m.time_boot_ms / 1e3))
-                if first is not None and now - first >= SETTLE_S + seconds:
-                    break
+        first: float | None = None
+        for m in udp_messages(14540 + instance, UP_BOUND_S + seconds):
+            now = time.monotonic()
+            if m is not None and m.get_type() == "ATTITUDE":
+                first = now if first is None else first
+                if now - first >= SETTLE_S:
+                    stamps.append((now, m.time_boot_ms / 1e3))
+            if first is not None and now - first >= SETTLE_S + seconds:
+                break
     finally:
         proc.send_signal(signal.SIGINT)
         try:

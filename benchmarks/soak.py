@@ -22,17 +22,15 @@ import csv
 import os
 import shlex
 import signal
-import socket
 import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pymavlink.dialects.v20 import common as mavlink
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from gcs_tools.stack import StackPorts  # noqa: E402
+from gcs_tools.udp_listen import udp_messages  # noqa: E402
 
 BASELINE_SIM_S = 60.0  # the target's "after the first minute"
 START_TIMEOUT_S = 180.0  # wall: until the first ATTITUDE (cold numba cache included)
@@ -85,30 +83,18 @@ class SimClock:
 
     def __init__(self, port: int) -> None:
         self.port = port
-        self.mav = mavlink.MAVLink(None)
-        self.mav.robust_parsing = True
         self.t_s: float | None = None
 
     def read(self, wait_s: float = CLOCK_READ_S) -> float | None:
         """Listen up to `wait_s` for an ATTITUDE; the newest simulated time seen (or the last known)."""
-        deadline = time.monotonic() + wait_s
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-            try:
-                sock.bind(("127.0.0.1", self.port))
-            except OSError as exc:  # the port is taken for a moment (another program's): try next time
-                print(f"soak: cannot listen on UDP {self.port} ({exc.strerror}); simulated time unknown this time",
-                      flush=True)
-                return self.t_s
-            while (left := deadline - time.monotonic()) > 0:
-                sock.settimeout(left)
-                try:
-                    data = sock.recv(65536)
-                except TimeoutError:
-                    break
-                stamps = [m.time_boot_ms for m in self.mav.parse_buffer(data) or [] if m.get_type() == "ATTITUDE"]
-                if stamps:
-                    self.t_s = stamps[-1] / 1e3
+        try:
+            for msg in udp_messages(self.port, wait_s):
+                if msg is not None and msg.get_type() == "ATTITUDE":
+                    self.t_s = msg.time_boot_ms / 1e3
                     return self.t_s
+        except OSError as exc:  # the port is taken for a moment (another program's): try next time
+            print(f"soak: cannot listen on UDP {self.port} ({exc.strerror}); simulated time unknown this time",
+                  flush=True)
         return self.t_s
 
 

@@ -14,11 +14,9 @@ Exit status 0 and "stepping: ..." or 1 and the reason.
 from __future__ import annotations
 
 import argparse
-import socket
 import sys
-import time
 
-from pymavlink.dialects.v20 import common as mavlink
+from gcs_tools.udp_listen import udp_messages
 
 DEFAULT_LISTEN = "127.0.0.1:14596"
 DEFAULT_TIMEOUT_S = 4.0
@@ -27,29 +25,18 @@ DEFAULT_TIMEOUT_S = 4.0
 def simulated_time_advances(host: str, port: int, timeout_s: float) -> tuple[bool, str]:
     """Listen on UDP host:port for up to `timeout_s`: (True, what) once two ATTITUDE messages
     show increasing time_boot_ms, else (False, why)."""
-    mav = mavlink.MAVLink(None)
-    mav.robust_parsing = True
     first: int | None = None
     last: int | None = None
-    deadline = time.monotonic() + timeout_s
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        try:
-            sock.bind((host, port))
-        except OSError as exc:
-            return False, f"cannot listen on {host}:{port}: {exc}"
-        while (left := deadline - time.monotonic()) > 0:
-            sock.settimeout(left)
-            try:
-                data = sock.recv(65536)
-            except TimeoutError:
-                break
-            for msg in mav.parse_buffer(data) or []:
-                if msg.get_type() != "ATTITUDE":
-                    continue
-                first = msg.time_boot_ms if first is None else first
-                last = msg.time_boot_ms
-                if last > first:
-                    return True, f"stepping: simulated time {first / 1e3:.3f} -> {last / 1e3:.3f} s"
+    try:
+        for msg in udp_messages(port, timeout_s, host):
+            if msg is None or msg.get_type() != "ATTITUDE":
+                continue
+            first = msg.time_boot_ms if first is None else first
+            last = msg.time_boot_ms
+            if last > first:
+                return True, f"stepping: simulated time {first / 1e3:.3f} -> {last / 1e3:.3f} s"
+    except OSError as exc:
+        return False, f"cannot listen on {host}:{port}: {exc}"
     if first is None or last is None:  # both are set at the first ATTITUDE
         return False, f"no ATTITUDE on {host}:{port} in {timeout_s:g} s (autopilot down or not flying a tick)"
     return False, f"simulated time stuck at {last / 1e3:.3f} s for {timeout_s:g} s (simulator link not stepping)"

@@ -9,7 +9,6 @@ series (`autopilot.csv`) and the plant's truth (`plant.csv`) are kept next to it
 from __future__ import annotations
 
 import math
-import socket
 import sys
 import time
 from collections.abc import Callable
@@ -23,6 +22,7 @@ from gcs_tools.inprocess import RunConfig, RunResult
 from gcs_tools.launcher import ChildFailed, ChildSpec, Stack
 from gcs_tools.over_link import STATUS_TIME
 from gcs_tools.stack import StackConfig, StackPorts, shared_lockstep_core, specs, zenoh_options
+from gcs_tools.udp_listen import udp_messages
 
 CIRCLE_PERIOD_S = 10.0
 FLY_BOUND_S = 120.0  # wall seconds beyond the flight's own duration
@@ -36,26 +36,13 @@ def wait_armable(stack: Stack, port: int, bound_s: float = READY_BOUND_S) -> flo
     on a vehicle that has compiled its kernels and holds a fresh state. ChildFailed if a child
     exits first or the bound passes. Returns the wall seconds it took."""
     start = time.monotonic()
-    parser = mavlink.MAVLink(None)
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(("127.0.0.1", port))
-        sock.settimeout(0.2)
-        while True:
-            stack.check()
-            if time.monotonic() - start > bound_s:
-                raise stack.failure(stack.children[1], f"did not pass its pre-arm checks within {bound_s:g} s "
-                                                       "(no SYS_STATUS with the pre-arm bit)")
-            try:
-                data = sock.recv(65535)
-            except TimeoutError:
-                continue
-            try:
-                msgs = parser.parse_buffer(data) or []
-            except mavlink.MAVError:
-                continue
-            if any(m.get_type() == "SYS_STATUS"
-                   and m.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK for m in msgs):
-                return time.monotonic() - start
+    for msg in udp_messages(port, bound_s):
+        stack.check()
+        if (msg is not None and msg.get_type() == "SYS_STATUS"
+                and msg.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK):
+            return time.monotonic() - start
+    raise stack.failure(stack.children[1], f"did not pass its pre-arm checks within {bound_s:g} s "
+                                           "(no SYS_STATUS with the pre-arm bit)")
 
 
 def mission_args(cfg: RunConfig) -> list[str]:
