@@ -19,20 +19,20 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from autopilot.absmc import AbsmcController
-from autopilot.airframe import AirframeError, load_airframe
-from autopilot.gains import PRESETS
-from autopilot.gcs.commander import Commander
+from autopilot.control.absmc import AbsmcController
+from autopilot.control.gains import PRESETS
+from autopilot.control.references import paper_case
 from autopilot.gcs.link import MAX_INSTANCE, EndpointConfig, GcsLink, default_endpoints
 from autopilot.gcs.link import parse_endpoint as parse_gcs_endpoint
 from autopilot.gcs.telemetry import loop_timing
-from autopilot.geodesy import DEFAULT_HOME, LocalTangentPlane, parse_home
-from autopilot.references import paper_case
 from autopilot.sim_link import StateDecoder
 from autopilot.sim_link_loop import FlightLoop, LinkRunner, LockstepRunner, RealtimeRunner, warm_up
-from autopilot.sim_link_messages import AUTOPILOT_COMPID, AUTOPILOT_SYSID
-from autopilot.timeseries import write_csv
-from autopilot.transport import MavlinkPort, open_link, parse_endpoint, pin_to_cpu
+from autopilot.vehicle.commander import Commander
+from octo_core.airframe import AirframeError, load_airframe
+from octo_core.geodesy import DEFAULT_HOME, LocalTangentPlane, parse_home
+from octo_core.sim_link_messages import AUTOPILOT_COMPID, AUTOPILOT_SYSID
+from octo_core.timeseries import write_csv
+from octo_core.transport import MavlinkPort, open_link, parse_endpoint, pin_to_cpu
 
 PROG = "octo-autopilot"
 DEFAULT_SIM = "tcp:127.0.0.1:4560"
@@ -73,7 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="airframe TOML, the controller's nominal model (default: the packaged paper airframe)")
     p.add_argument("--gains", choices=tuple(PRESETS), default="default",
                    help="gain preset; hil: a wider boundary layer for a loop with ~5-20 ms of delay, "
-                        "as over a serial line (autopilot/gains.py) (default: %(default)s)")
+                        "as over a serial line (autopilot/control/gains.py) (default: %(default)s)")
     p.add_argument("--no-adapt", dest="adapt", action="store_false",
                    help="fix gamma at its nominal value (default: LMA adaptation on)")
     p.add_argument("--epsilon", type=float, default=None, metavar="EPS",
@@ -196,7 +196,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def write_log(path: Path, loop: FlightLoop) -> None:
-    """Write the recorded flight in the time-series CSV format (autopilot.timeseries)."""
+    """Write the recorded flight in the time-series CSV format (octo_core.timeseries)."""
     assert loop.recorder is not None
     write_csv(path, loop.recorder.columns(loop.controller.layout))
     print(f"{PROG}: wrote {len(loop.recorder)} rows to {path}", file=sys.stderr, flush=True)

@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.geodesy import LocalTangentPlane
-from autopilot.sim_link_messages import (
+from octo_core.geodesy import LocalTangentPlane
+from octo_core.sim_link_messages import (
     FLAG_LOCKSTEP,
     MODE_ARMED,
     MSG_ID_ESC_STATUS,
@@ -34,7 +34,7 @@ from autopilot.sim_link_messages import (
     N_CONTROLS,
     rad_s_from_rpm,
 )
-from autopilot.state import VehicleState
+from octo_core.state import VehicleState
 
 G0 = 9.80665
 ODOMETRY_FRESH_USEC = 100_000

@@ -44,17 +44,17 @@ from typing import TYPE_CHECKING
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.absmc import STATUS_BAD_STATE, AbsmcController
-from autopilot.airframe import Airframe
-from autopilot.loop_stats import LoopStats, RowBuffer
-from autopilot.references import HoldReference, Trajectory, sample_trajectory
+from autopilot.control.absmc import STATUS_BAD_STATE, AbsmcController
+from autopilot.control.references import HoldReference, Trajectory, sample_trajectory
 from autopilot.sim_link import StateDecoder, StateSample, actuator_controls
-from autopilot.sim_link_messages import MSG_ID_HIL_SENSOR, MSG_ID_HIL_STATE_QUATERNION, SIM_COMPID, SIM_SYSID
-from autopilot.state import VehicleState, euler_from_quaternions
-from autopilot.transport import MavlinkPort, TcpClientLink
+from octo_core.airframe import Airframe
+from octo_core.loop_stats import LoopStats, RowBuffer
+from octo_core.sim_link_messages import MSG_ID_HIL_SENSOR, MSG_ID_HIL_STATE_QUATERNION, SIM_COMPID, SIM_SYSID
+from octo_core.state import VehicleState, euler_from_quaternions
+from octo_core.transport import MavlinkPort, TcpClientLink
 
 if TYPE_CHECKING:
-    from autopilot.gcs.commander import Commander
+    from autopilot.vehicle.commander import Commander
 
 STALE_AFTER_S = 0.100
 FAILSAFE_HOLD_S = 0.050
@@ -101,7 +101,7 @@ class Recorder:
         return len(self._rows)
 
     def columns(self, layout: dict[str, slice]) -> dict[str, np.ndarray]:
-        """TIMESERIES_COLUMNS then EXTRA_COLUMNS, named as autopilot.timeseries names them."""
+        """TIMESERIES_COLUMNS then EXTRA_COLUMNS, named as octo_core.timeseries names them."""
         n = self.n
         a = self._rows.values
         meas, ref = a[:, 1:14], a[:, 14:26]

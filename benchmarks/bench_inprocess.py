@@ -7,7 +7,7 @@
    calls after a warm-up, states and references along the circle. Target: <= 50 us median.
 3. The same circle over the simulator link in lockstep (`octo-sitl` + `octo-autopilot` as two
    processes, plant 1 kHz, control 500 Hz), `--link-runs` times, placed as `octo-sim demo`
-   places them (`gcs_tools.stack.lockstep_placement`: a core each, polling for the peer's
+   places them (`gcs_tools.orchestrator.stack.lockstep_placement`: a core each, polling for the peer's
    message, on a machine with two or more), then once more on one shared core for comparison.
    Target: >= 10x real time. `--link-runs 0` skips it.
 
@@ -28,11 +28,11 @@ from typing import Any
 
 import numpy as np
 
-from autopilot.absmc import AbsmcController
-from autopilot.airframe import load_airframe
-from autopilot.references import CircleReference
-from autopilot.state import VehicleState
-from gcs_tools.inprocess import RunConfig, run_in_process
+from autopilot.control.absmc import AbsmcController
+from autopilot.control.references import CircleReference
+from gcs_tools.orchestrator.inprocess import RunConfig, run_in_process
+from octo_core.airframe import load_airframe
+from octo_core.state import VehicleState
 
 TARGET_RTF = 50.0
 TARGET_STEP_US = 50.0
@@ -44,8 +44,8 @@ def bench_link(runs: int) -> dict[str, Any]:
     once on one shared core; real-time factor of each flight."""
     import tempfile
 
-    from gcs_tools.over_link import run_over_link
-    from gcs_tools.stack import LockstepPlacement, lockstep_placement
+    from gcs_tools.orchestrator.over_link import run_over_link
+    from gcs_tools.orchestrator.stack import LockstepPlacement, lockstep_placement
 
     def fly(placement: LockstepPlacement) -> dict[str, Any]:
         with tempfile.TemporaryDirectory() as tmp:

@@ -27,6 +27,8 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
+OCTO_SIM = [sys.executable, "-m", "gcs_tools.orchestrator.sim_cli"]  # octo-sim, from this interpreter
+
 FLIGHT_BOUND_S = 180.0
 STUCK_AFTER_S = 20.0
 
@@ -82,7 +84,7 @@ def main() -> int:
         subprocess.run([sys.executable, "-m", "gcs_tools.gcs_cli", "mission", case, *extra, "--frame", frame,
                         "--flavour", flavour, "--out", str(path)], check=True, capture_output=True)
         files.append(path)
-    up = subprocess.Popen([sys.executable, "-m", "gcs_tools.sim_cli", "up", "--instance", str(args.instance),
+    up = subprocess.Popen([*OCTO_SIM, "up", "--instance", str(args.instance),
                            "--speed", "max", "--no-bridge"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     watcher = Watcher(14540 + args.instance)
     watcher.start()

@@ -23,7 +23,7 @@ UP_BOUND_S = 180.0
 
 def measure(speed: str, seconds: float, instance: int) -> float | None:
     """Simulated / wall seconds of an idle `octo-sim up --speed speed`, from its ATTITUDE stamps."""
-    argv = [sys.executable, "-m", "gcs_tools.sim_cli", "up", "--instance", str(instance), "--speed", speed,
+    argv = [sys.executable, "-m", "gcs_tools.orchestrator.sim_cli", "up", "--instance", str(instance), "--speed", speed,
             "--no-bridge"]
     proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     stamps: list[tuple[float, float]] = []

@@ -12,8 +12,8 @@ from dataclasses import replace
 
 import numpy as np
 
-import autopilot.gains as gains_mod
-from gcs_tools.inprocess import RunConfig, run_in_process
+import autopilot.control.gains as gains_mod
+from gcs_tools.orchestrator.inprocess import RunConfig, run_in_process
 
 VARIANTS: dict[str, dict] = {
     "paper (eq. 47: A3 = 2, sgn)": {},

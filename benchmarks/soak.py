@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from gcs_tools.stack import StackPorts  # noqa: E402
+from gcs_tools.orchestrator.stack import StackPorts  # noqa: E402
 from gcs_tools.udp_listen import udp_messages  # noqa: E402
 
 BASELINE_SIM_S = 60.0  # the target's "after the first minute"
@@ -137,6 +137,10 @@ def table(series: dict[int, Series], tolerance_mb: float) -> tuple[str, bool]:
 
 
 def main() -> int:
+    # a soak is stopped by Ctrl-C or a plain kill; both stop its stack (started from a script,
+    # SIGINT may arrive ignored)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--hours", type=float, default=8.0, help="simulated hours (default: %(default)s)")
     p.add_argument("--every-min", type=float, default=10.0,
@@ -151,7 +155,7 @@ def main() -> int:
         p.error("--hours, --every-min and --sample-s must be > 0")
 
     clock = SimClock(StackPorts.for_instance(args.instance).api_remote)
-    up_argv = [sys.executable, "-m", "gcs_tools.sim_cli", "up", "--instance", str(args.instance),
+    up_argv = [sys.executable, "-m", "gcs_tools.orchestrator.sim_cli", "up", "--instance", str(args.instance),
                *shlex.split(args.up_args)]
     fly_argv = [sys.executable, "-m", "gcs_tools.gcs_cli", "fly", "circle", "--instance", str(args.instance)]
     end_s, every_s = args.hours * 3600.0, args.every_min * 60.0

@@ -32,8 +32,6 @@ from typing import Any, TextIO
 
 import zenoh
 
-from autopilot.airframe import AirframeError, load_airframe
-from autopilot.geodesy import DEFAULT_HOME, Home, parse_home
 from gcs_tools import missions as ms
 from gcs_tools import param_files as pf
 from gcs_tools import telemetry_schema as schema
@@ -54,6 +52,8 @@ from gcs_tools.vehicle import (
     with_instance,
 )
 from gcs_tools.zenoh_bridge import TelemetryBridge, open_session, request_streams, run_bridge, zenoh_config
+from octo_core.airframe import AirframeError, load_airframe
+from octo_core.geodesy import DEFAULT_HOME, Home, parse_home
 
 PROG = "octo-gcs"
 DEFAULT_FLY_TIMEOUT_S = 300.0
@@ -987,9 +987,9 @@ def cmd_watch(args: argparse.Namespace) -> int:
 
 
 def cmd_record(args: argparse.Namespace) -> int:
-    from autopilot.timeseries import read_csv, write_csv
     from gcs_tools.runs.figures import make_figures
     from gcs_tools.runs.metrics import compute_metrics, describe_phases, write_metrics
+    from octo_core.timeseries import read_csv, write_csv
     try:
         airframe = load_airframe(args.airframe)
     except AirframeError as exc:
@@ -1060,8 +1060,8 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from autopilot.timeseries import TimeseriesError
     from gcs_tools.runs.figures import make_figures
+    from octo_core.timeseries import TimeseriesError
     d = Path(args.dir)
     csv_path = d / "timeseries.csv"
     if not csv_path.is_file():

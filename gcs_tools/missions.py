@@ -36,8 +36,8 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.gcs.mission import xy_scale
-from autopilot.geodesy import DEFAULT_HOME, Home, LocalTangentPlane
+from octo_core.geodesy import DEFAULT_HOME, Home, LocalTangentPlane
+from octo_core.mission_wire import xy_scale
 
 OCTO_STEP = mavlink.MAV_CMD_WAYPOINT_USER_1  # 31000
 OCTO_CIRCLE = mavlink.MAV_CMD_WAYPOINT_USER_2  # 31001

@@ -5,7 +5,7 @@ ACTUATOR_OUTPUT_STATUS and the ABSMC DEBUG_FLOAT_ARRAY of one control tick with 
 simulated time, so the recorder joins the position, attitude, reference, actuators and
 controller topics on that time (to the millisecond) and writes one row per tick seen on
 all of the first four; a row that lost one of them (zenoh DROP under congestion) is left
-out and counted. Column by column (autopilot.timeseries has the contract):
+out and counted. Column by column (octo_core.timeseries has the contract):
 
 - t: simulated time from the time origin (below); x..vz position, roll..r attitude;
   x_ref, y_ref, z_ref, yaw_ref the controller's reference; T1..T8 commanded thrusts,
@@ -35,8 +35,8 @@ from typing import Any
 
 import numpy as np
 
-from autopilot.timeseries import EXTRA_COLUMNS
 from gcs_tools import telemetry_schema as schema
+from octo_core.timeseries import EXTRA_COLUMNS
 
 REQUIRED_TOPICS = ("position", "attitude", "reference", "actuators")
 TIME_ORIGINS = ("reference", "first", "none")

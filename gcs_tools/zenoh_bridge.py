@@ -28,8 +28,8 @@ from typing import Any
 
 import zenoh
 
-from autopilot.transport import report_dropped
 from gcs_tools import telemetry_schema as schema
+from octo_core.transport import report_dropped
 
 DEFAULT_LINK_TIMEOUT_S = 3.0
 RESTART_BACKSTEP_S = 1.0  # time stamps going back by more than this mean the autopilot restarted

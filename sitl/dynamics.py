@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from autopilot.jit import kernel
+from octo_core.jit import kernel
 
 STATE_POS = 0
 STATE_VEL = 3

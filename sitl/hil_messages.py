@@ -30,14 +30,14 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.geodesy import LocalTangentPlane
-from autopilot.sim_link_messages import (
+from octo_core.geodesy import LocalTangentPlane
+from octo_core.sim_link_messages import (
     FLAG_LOCKSTEP,
     N_CONTROLS,
     MAVLink_esc_status_message,
     rpm_from_rad_s,
 )
-from autopilot.state import VehicleState
+from octo_core.state import VehicleState
 from sitl.sensors import GpsReading, ImuReading, course_over_ground_cdeg
 
 G0 = 9.80665  # standard gravity, for mG

@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.airframe import Airframe
-from autopilot.state import VehicleState
+from octo_core.airframe import Airframe
+from octo_core.state import VehicleState
 from sitl import dynamics as dyn
 
 PROFILES = ("ideal", "realistic")

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.geodesy import LocalTangentPlane
-from autopilot.state import VehicleState
+from octo_core.geodesy import LocalTangentPlane
+from octo_core.state import VehicleState
 
 # Earth's field near the default home (Zurich), NED, gauss: 0.21 north, 0.015 east, 0.43 down
 # (WMM: ~48 µT, inclination ~64°).

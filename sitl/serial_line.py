@@ -32,7 +32,7 @@ import tty
 from collections import deque
 from dataclasses import dataclass, field, replace
 
-from autopilot.loop_stats import LogHistogram
+from octo_core.loop_stats import LogHistogram
 
 MAVLINK1_MAGIC, MAVLINK2_MAGIC = 0xFE, 0xFD
 _SIGNED = 0x01

@@ -69,7 +69,7 @@ Speed: in lockstep the two processes strictly alternate, so what costs is waking
 up. Either put both on one CPU (`--cpu N` to both: same-CPU wake-ups are cheap, 9.6x real
 time for the circle here), or give each a CPU of its own and let both poll (`--cpu A
 --spin-us 300` here, `--cpu B --spin-us 300` to octo-autopilot: 15x), as `octo-sim demo
---sim-link-only` does on a machine with two cores (gcs_tools.stack.lockstep_placement).
+--sim-link-only` does on a machine with two cores (gcs_tools.orchestrator.stack.lockstep_placement).
 """
 from __future__ import annotations
 
@@ -86,10 +86,10 @@ from typing import Protocol, TextIO
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.airframe import Airframe, AirframeError, load_airframe
-from autopilot.geodesy import DEFAULT_HOME, Home, LocalTangentPlane, parse_home
-from autopilot.loop_stats import RowBuffer
-from autopilot.sim_link_messages import (
+from octo_core.airframe import Airframe, AirframeError, load_airframe
+from octo_core.geodesy import DEFAULT_HOME, Home, LocalTangentPlane, parse_home
+from octo_core.loop_stats import RowBuffer
+from octo_core.sim_link_messages import (
     MSG_ID_ESC_STATUS,
     MSG_ID_HIL_GPS,
     MSG_ID_HIL_SENSOR,
@@ -99,8 +99,8 @@ from autopilot.sim_link_messages import (
     SIM_SYSID,
     seconds_from_time_usec,
 )
-from autopilot.state import VehicleState, euler_from_quaternions
-from autopilot.transport import Endpoint, MavlinkPort, open_link, parse_endpoint, pin_to_cpu, report_dropped
+from octo_core.state import VehicleState, euler_from_quaternions
+from octo_core.transport import Endpoint, MavlinkPort, open_link, parse_endpoint, pin_to_cpu, report_dropped
 from sitl import hil_messages as hil
 from sitl.hil_messages import ActuatorDecoder
 from sitl.pacing import LockstepPacer, format_speed, parse_speed

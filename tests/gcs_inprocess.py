@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from autopilot.absmc import AbsmcController
-from autopilot.airframe import load_airframe
-from autopilot.gcs.commander import Commander
-from autopilot.gcs.mission import MissionItem
-from autopilot.geodesy import DEFAULT_HOME, LocalTangentPlane
+from autopilot.control.absmc import AbsmcController
+from autopilot.vehicle.commander import Commander
+from autopilot.vehicle.mission import MissionItem
+from octo_core.airframe import load_airframe
+from octo_core.geodesy import DEFAULT_HOME, LocalTangentPlane
 from sitl.plant import Plant
 
 
@@ -101,7 +101,7 @@ def circle_mission(frame_local: bool = True) -> list[MissionItem]:
     """The paper's Case 2 as a mission: OCTO_CIRCLE centre (0, 0), 5 m up, r 0.25, P 10, 4 turns; NAV_LAND."""
     from pymavlink.dialects.v20 import common as mavlink
 
-    from autopilot.gcs.mission import MAV_CMD_OCTO_CIRCLE
+    from octo_core.mission_wire import MAV_CMD_OCTO_CIRCLE
     return [MissionItem(0, mavlink.MAV_FRAME_LOCAL_NED, MAV_CMD_OCTO_CIRCLE, 0.25, 10.0, 4.0, 0.0, 0.0, 0.0, -5.0),
             MissionItem(1, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, float("nan"),
                         float("nan"), float("nan"), 0.0)]

@@ -98,4 +98,4 @@ def interrupt(argv: list[str], ready_text: str, delay_s: float, workdir: Path, s
 
 
 def octo_sim(*args: str) -> list[str]:
-    return [sys.executable, "-m", "gcs_tools.sim_cli", *args]
+    return [sys.executable, "-m", "gcs_tools.orchestrator.sim_cli", *args]

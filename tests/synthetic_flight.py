@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from autopilot.timeseries import EXTRA_COLUMNS, TIMESERIES_COLUMNS
+from octo_core.timeseries import EXTRA_COLUMNS, TIMESERIES_COLUMNS
 
 HOVER_THRUST_N = 3.2 * 9.81 / 8
 K_THRUST = 3.13e-5

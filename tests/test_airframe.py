@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from autopilot.airframe import DEFAULT_AIRFRAME, AirframeError, load_airframe, parse_airframe
+from octo_core.airframe import DEFAULT_AIRFRAME, AirframeError, load_airframe, parse_airframe
 
-DEFAULT_TEXT = resources.files("autopilot").joinpath("airframes", DEFAULT_AIRFRAME).read_text()
+DEFAULT_TEXT = resources.files("octo_core").joinpath("airframes", DEFAULT_AIRFRAME).read_text()
 L_CG = 0.2
 K = 3.13e-5
 B = 7.5e-7

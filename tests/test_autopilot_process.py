@@ -10,10 +10,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.absmc import AbsmcController
-from autopilot.airframe import load_airframe
-from autopilot.loop_stats import LoopStats
-from autopilot.references import StepReference
+from autopilot.control.absmc import AbsmcController
+from autopilot.control.references import StepReference
 from autopilot.sim_link_loop import (
     FAILSAFE_HOLD_S,
     MAX_DT_FACTOR,
@@ -22,9 +20,11 @@ from autopilot.sim_link_loop import (
     ReferenceTable,
     hover_command,
 )
-from autopilot.sim_link_messages import MSG_ID_HIL_SENSOR, MSG_ID_HIL_STATE_QUATERNION
-from autopilot.state import VehicleState
-from autopilot.transport import MavlinkPort, TcpServerLink
+from octo_core.airframe import load_airframe
+from octo_core.loop_stats import LoopStats
+from octo_core.sim_link_messages import MSG_ID_HIL_SENSOR, MSG_ID_HIL_STATE_QUATERNION
+from octo_core.state import VehicleState
+from octo_core.transport import MavlinkPort, TcpServerLink
 from processes import free_port, stop
 from sitl import hil_messages as hil
 

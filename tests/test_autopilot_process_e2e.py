@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from autopilot.timeseries import read_csv
-from gcs_tools.inprocess import RunConfig, run_in_process
+from gcs_tools.orchestrator.inprocess import RunConfig, run_in_process
 from gcs_tools.runs.metrics import compute_metrics
+from octo_core.timeseries import read_csv
 from processes import stop
 from test_sitl_process import running
 

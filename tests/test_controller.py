@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from autopilot.absmc import STATUS_BAD_REFERENCE, STATUS_BAD_STATE, STATUS_SATURATED, AbsmcController
-from autopilot.adaptation import lma_update
-from autopilot.airframe import load_airframe
-from autopilot.allocation import allocate, pseudo_inverses
-from autopilot.command_filter import filter_step
-from autopilot.gains import DEFAULT, G_GAMMA0, PAPER, preset
-from autopilot.references import CircleReference, HoldReference, Reference, StepReference, sample_trajectory
-from autopilot.state import VehicleState
+from autopilot.control.absmc import STATUS_BAD_REFERENCE, STATUS_BAD_STATE, STATUS_SATURATED, AbsmcController
+from autopilot.control.adaptation import lma_update
+from autopilot.control.allocation import allocate, pseudo_inverses
+from autopilot.control.command_filter import filter_step
+from autopilot.control.gains import DEFAULT, G_GAMMA0, PAPER, preset
+from autopilot.control.references import CircleReference, HoldReference, Reference, StepReference, sample_trajectory
+from octo_core.airframe import load_airframe
+from octo_core.state import VehicleState
 
 AF = load_airframe()
 HOVER = AF.hover_thrust_per_rotor_N

@@ -9,13 +9,13 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from autopilot.timeseries import TIMESERIES_COLUMNS, read_csv
+from octo_core.timeseries import TIMESERIES_COLUMNS, read_csv
 
 
 @pytest.mark.timeout(240)
 def test_circle_mission_through_the_stack_meets_case2_from_the_zenoh_recording(tmp_path: Path) -> None:
     out = tmp_path / "demo"
-    proc = subprocess.run([sys.executable, "-m", "gcs_tools.sim_cli", "demo", "circle", "--duration", "25",
+    proc = subprocess.run([sys.executable, "-m", "gcs_tools.orchestrator.sim_cli", "demo", "circle", "--duration", "25",
                            "--out", str(out)], capture_output=True, text=True, timeout=220)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert "whole stack" in proc.stderr

@@ -29,7 +29,7 @@ from autopilot.gcs.link import parse_endpoint
 from autopilot.main import build_parser as autopilot_parser
 from gcs_tools import healthcheck
 from gcs_tools.gcs_cli import build_parser as gcs_parser
-from gcs_tools.sim_cli import build_parser as sim_parser
+from gcs_tools.orchestrator.sim_cli import build_parser as sim_parser
 from processes import free_port, stop
 from sitl.server import build_parser as sitl_parser
 from test_sitl_process import port_of, running, sitl_argv

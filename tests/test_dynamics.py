@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.airframe import load_airframe
+from octo_core.airframe import load_airframe
 from sitl import dynamics as dyn
 from sitl.plant import Plant
 

@@ -9,8 +9,8 @@ import pytest
 from matplotlib.figure import Figure
 from matplotlib.image import imread
 
-from autopilot.timeseries import TimeseriesError, write_csv
 from gcs_tools.runs.figures import DPI, decimate, make_figures
+from octo_core.timeseries import TimeseriesError, write_csv
 from synthetic_flight import synthetic_columns
 
 EXPECTED = {
@@ -140,8 +140,8 @@ def test_path_is_drawn_in_3d_and_top_down_on_equal_axes(monkeypatch, tmp_path: P
 
 
 def test_thrusts_are_drawn_per_coaxial_pair_upper_solid_lower_dashed(monkeypatch, tmp_path: Path) -> None:
-    from autopilot.airframe import load_airframe
     from gcs_tools.runs.figures import coaxial_pairs
+    from octo_core.airframe import load_airframe
     pairs = coaxial_pairs(load_airframe())
     assert [(u, lo) for _, u, lo in pairs] == [(0, 1), (2, 3), (4, 5), (6, 7)]  # airframes/coax_octo_paper.toml
     assert [name for name, _, _ in pairs] == ["right", "front", "left", "rear"]

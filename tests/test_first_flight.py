@@ -13,6 +13,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+OCTO_SIM = [sys.executable, "-m", "gcs_tools.orchestrator.sim_cli"]  # octo-sim, from this interpreter
+
 BUSY = "while True: pass"
 BOUND_S = 900.0  # cold compile of every kernel at a third of a core, then the flight
 
@@ -22,7 +24,7 @@ def test_cold_cache_whole_stack_demo_on_a_busy_machine(tmp_path: Path) -> None:
     hogs = [subprocess.Popen([sys.executable, "-c", BUSY]) for _ in range(2)]
     try:
         out = tmp_path / "run"
-        r = subprocess.run([sys.executable, "-m", "gcs_tools.sim_cli", "demo", "circle", "--duration", "16",
+        r = subprocess.run([*OCTO_SIM, "demo", "circle", "--duration", "16",
                             "--out", str(out)], env=env, capture_output=True, text=True, timeout=BOUND_S)
     finally:
         for hog in hogs:

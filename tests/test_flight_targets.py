@@ -6,9 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from autopilot.timeseries import read_csv, write_csv
-from gcs_tools.inprocess import RunConfig, run_in_process
+from gcs_tools.orchestrator.inprocess import RunConfig, run_in_process
 from gcs_tools.runs.metrics import compute_metrics
+from octo_core.timeseries import read_csv, write_csv
 
 
 def fly(tmp_path_factory: pytest.TempPathFactory, **kw) -> tuple[dict, dict]:

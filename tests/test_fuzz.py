@@ -20,15 +20,16 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.airframe import load_airframe
 from autopilot.gcs.commands import FORCE_MAGIC, RULES
 from autopilot.gcs.link import EndpointConfig, GcsLink
-from autopilot.gcs.mission import SUPPORTED_COMMANDS, Peer
-from autopilot.geodesy import DEFAULT_HOME, LocalTangentPlane
+from autopilot.gcs.peer import Peer
 from autopilot.sim_link import StateDecoder
-from autopilot.sim_link_messages import MAVLink_esc_status_message, register_esc_status
-from autopilot.transport import LinkCounters
+from autopilot.vehicle.mission import SUPPORTED_COMMANDS
 from gcs_inprocess import InProcessVehicle, circle_mission
+from octo_core.airframe import load_airframe
+from octo_core.geodesy import DEFAULT_HOME, LocalTangentPlane
+from octo_core.sim_link_messages import MAVLink_esc_status_message, register_esc_status
+from octo_core.transport import LinkCounters
 from sitl.plant import Plant
 from sitl.server import ServerOptions, SessionConfig, SimulatorServer, SimulatorSession
 
@@ -134,7 +135,7 @@ def test_every_message_type_with_odd_values_is_handled_without_error(seed: int) 
 def odd_mission(rng: random.Random) -> list[mavlink.MAVLink_message]:
     """1-4 items of the commands the autopilot flies, in any frame, with odd parameters; half of
     them after a NAV_TAKEOFF to 2 m, as real missions begin (a first item that does not leave
-    the ground is refused: autopilot/gcs/feasibility.py)."""
+    the ground is refused: autopilot/vehicle/feasibility.py)."""
     lat7, lon7 = int(DEFAULT_HOME.lat_deg * 1e7), int(DEFAULT_HOME.lon_deg * 1e7)
 
     def param() -> float:

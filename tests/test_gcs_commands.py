@@ -10,9 +10,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.gcs.commands import CommandHandler
 from autopilot.gcs.link import EndpointConfig, GcsLink
-from autopilot.gcs.mission import Peer
-from autopilot.gcs.modes import FlightMode, base_mode, mode_from_custom, mode_from_do_set_mode
+from autopilot.gcs.peer import Peer
 from autopilot.gcs.telemetry import CAPABILITIES, StreamScheduler, Telemetry, control_intervals
+from autopilot.vehicle.modes import FlightMode, base_mode, mode_from_custom, mode_from_do_set_mode
 from gcs_inprocess import InProcessVehicle, circle_mission
 
 M = mavlink
@@ -560,7 +560,7 @@ def test_preflight_disarm_off_when_negative_and_never_after_a_takeoff() -> None:
 def test_a_stored_mission_that_would_not_take_off_is_not_started_from_the_ground() -> None:
     """Uploaded in the air (no takeoff check then), flown from the ground: MISSION_START, DO_SET_MODE
     and arming in AUTO.MISSION refuse it with the reason instead of sitting armed on the ground."""
-    from autopilot.gcs.mission import MissionItem
+    from autopilot.vehicle.mission import MissionItem
     b = Bench()
     b.v.upload([MissionItem(0, M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_CMD_NAV_WAYPOINT, z=0.0),
                 MissionItem(1, M.MAV_FRAME_MISSION, M.MAV_CMD_NAV_LAND, param4=NAN, x=NAN, y=NAN, z=NAN)])

@@ -23,8 +23,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.gcs.mission import MAV_CMD_OCTO_CIRCLE
-from autopilot.references import CircleReference
+from autopilot.control.references import CircleReference
+from octo_core.mission_wire import MAV_CMD_OCTO_CIRCLE
 from processes import free_port
 
 M = mavlink

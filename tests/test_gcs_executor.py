@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.gcs import segments
-from autopilot.gcs.mission import MAV_CMD_OCTO_STEP, MissionItem
-from autopilot.references import CircleReference, StepReference
+from autopilot.control.references import CircleReference, StepReference
+from autopilot.vehicle import segments
+from autopilot.vehicle.mission import MissionItem
 from gcs_inprocess import InProcessVehicle, circle_mission
+from octo_core.mission_wire import MAV_CMD_OCTO_STEP
 
 M = mavlink
 NAN = math.nan
@@ -190,7 +191,7 @@ def test_waypoint_mission_is_smooth_and_reports_every_item() -> None:
 @pytest.mark.parametrize("frame", [M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                                    M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT])
 def test_global_frames_resolve_to_the_same_point(frame: int) -> None:
-    from autopilot.gcs.mission_executor import target_ned
+    from autopilot.vehicle.mission_executor import target_ned
     v = InProcessVehicle()
     lat, lon, alt = v.ltp.ned_to_geodetic(np.array([3.0, -4.0, -6.0]))
     z = alt if frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT) else alt - v.ltp.home.alt_m

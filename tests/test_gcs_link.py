@@ -10,11 +10,11 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.gcs.link import BURST, QUEUE_MAX, EndpointConfig, GcsLink, default_endpoints, parse_endpoint
-from autopilot.gcs.mission import MAV_CMD_OCTO_CIRCLE
-from autopilot.gcs.modes import FlightMode
 from autopilot.gcs.telemetry import loop_timing
-from autopilot.loop_stats import LoopStats
+from autopilot.vehicle.modes import FlightMode
 from gcs_inprocess import InProcessVehicle
+from octo_core.loop_stats import LoopStats
+from octo_core.mission_wire import MAV_CMD_OCTO_CIRCLE
 
 M = mavlink
 

@@ -8,22 +8,13 @@ import random
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.gcs.feasibility import check_mission
-from autopilot.gcs.mission import (
-    ITEM_TIMEOUT_S,
-    MAV_CMD_OCTO_CIRCLE,
-    MAV_CMD_OCTO_STEP,
-    MAX_RETRIES,
-    MissionItem,
-    MissionProtocol,
-    MissionStore,
-    Peer,
-    item_from_int,
-    item_to_int,
-    validate_item,
-)
-from autopilot.gcs.mission_executor import FlightSettings
-from autopilot.geodesy import DEFAULT_HOME, LocalTangentPlane
+from autopilot.gcs.mission_protocol import ITEM_TIMEOUT_S, MAX_RETRIES, MissionProtocol, item_from_int, item_to_int
+from autopilot.gcs.peer import Peer
+from autopilot.vehicle.feasibility import check_mission
+from autopilot.vehicle.mission import MissionItem, MissionStore, validate_item
+from autopilot.vehicle.mission_executor import FlightSettings
+from octo_core.geodesy import DEFAULT_HOME, LocalTangentPlane
+from octo_core.mission_wire import MAV_CMD_OCTO_CIRCLE, MAV_CMD_OCTO_STEP
 
 M = mavlink
 GCS = Peer("ep0", 255, 190)
@@ -393,7 +384,7 @@ def test_upload_of_100_items_at_10_percent_loss(seed: int) -> None:
     assert t < 30.0
 
 
-# --- feasibility (autopilot/gcs/feasibility.py, PX4's MissionFeasibilityChecker) -----------
+# --- feasibility (autopilot/vehicle/feasibility.py, PX4's MissionFeasibilityChecker) -----------
 
 def _refused(h: Harness, items: list[M.MAVLink_mission_item_int_message], result: int, text: str) -> None:
     """The upload of `items` is refused with `result` and a STATUSTEXT starting with `text`, and

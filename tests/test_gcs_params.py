@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.gains import CH_Z, G_A, G_ADAPT, G_EPS, G_GAMMA0, G_TILT_MAX
-from autopilot.gcs.mission import Peer
+from autopilot.control.gains import CH_Z, G_A, G_ADAPT, G_EPS, G_GAMMA0, G_TILT_MAX
 from autopilot.gcs.params import ParamProtocol, build_table
+from autopilot.gcs.peer import Peer
 from gcs_inprocess import InProcessVehicle
 
 M = mavlink

@@ -10,9 +10,9 @@ import pytest
 from pymavlink import mavwp
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.geodesy import DEFAULT_HOME, Home, LocalTangentPlane
 from gcs_tools import gcs_cli
 from gcs_tools import missions as ms
+from octo_core.geodesy import DEFAULT_HOME, Home, LocalTangentPlane
 
 MISSION_PLANNER_WPL = (
     "QGC WPL 110\r\n"

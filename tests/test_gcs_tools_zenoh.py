@@ -22,13 +22,13 @@ import zenoh
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.timeseries import EXTRA_COLUMNS, TIMESERIES_COLUMNS, read_csv, write_csv
 from gcs_tools import gcs_cli
 from gcs_tools import telemetry_schema as schema
 from gcs_tools.recorder import Recorder, guess_case
 from gcs_tools.runs.metrics import compute_metrics
 from gcs_tools.vehicle import open_mavlink
 from gcs_tools.zenoh_bridge import TelemetryBridge, open_session, run_bridge, zenoh_config
+from octo_core.timeseries import EXTRA_COLUMNS, TIMESERIES_COLUMNS, read_csv, write_csv
 
 pytestmark = pytest.mark.timeout(60)
 WAIT_S = 5.0
@@ -701,7 +701,7 @@ def test_a_bad_zenoh_endpoint_or_config_is_a_usage_error(tmp_path: Path, capsys)
 def test_guess_case_judges_the_whole_recording() -> None:
     """A circle mission that ends with a landing holds x still at its end: it is still a circle
     (octo-gcs record --until-landed called such a recording 'step' and scored it as one)."""
-    from autopilot.references import paper_case, sample_trajectory
+    from autopilot.control.references import paper_case, sample_trajectory
     t = np.arange(0.0, 46.0, 0.02)
     circle = sample_trajectory(paper_case("circle"), np.minimum(t, 40.0))  # then 6 s of landing in place
     assert guess_case({"t": t, "x_ref": circle[:, 0]}) == "circle"

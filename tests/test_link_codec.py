@@ -8,7 +8,7 @@ import struct
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.sim_link_messages import LinkCodec, encode, new_codec
+from octo_core.sim_link_messages import LinkCodec, encode, new_codec
 
 INT_RANGES = {"int8_t": (-128, 127), "uint8_t": (0, 255), "int16_t": (-2**15, 2**15 - 1),
               "uint16_t": (0, 2**16 - 1), "int32_t": (-2**31, 2**31 - 1), "uint32_t": (0, 2**32 - 1),

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.geodesy import (
+from octo_core.geodesy import (
     DEFAULT_HOME,
     WGS84_A,
     WGS84_E2,

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.geodesy import LocalTangentPlane
 from autopilot.sim_link import StateDecoder, actuator_controls
-from autopilot.sim_link_messages import (
+from octo_core.geodesy import LocalTangentPlane
+from octo_core.sim_link_messages import (
     FLAG_LOCKSTEP,
     MODE_ARMED,
     MSG_ID_ESC_STATUS,
@@ -20,8 +20,8 @@ from autopilot.sim_link_messages import (
     rad_s_from_rpm,
     rpm_from_rad_s,
 )
-from autopilot.state import VehicleState, quaternion_from_euler
-from autopilot.transport import ByteLink, MavlinkPort
+from octo_core.state import VehicleState, quaternion_from_euler
+from octo_core.transport import ByteLink, MavlinkPort
 from sitl import hil_messages as hil
 from sitl.hil_messages import ActuatorDecoder
 from sitl.sensors import rotation_body_to_ned

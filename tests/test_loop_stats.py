@@ -1,4 +1,4 @@
-"""autopilot.loop_stats: streaming quantiles within their documented error, memory that stays flat."""
+"""octo_core.loop_stats: streaming quantiles within their documented error, memory that stays flat."""
 from __future__ import annotations
 
 import socket
@@ -7,15 +7,15 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from autopilot.absmc import AbsmcController
-from autopilot.airframe import load_airframe
-from autopilot.gcs.commander import Commander
+from autopilot.control.absmc import AbsmcController
 from autopilot.gcs.link import EndpointConfig, GcsLink
 from autopilot.gcs.telemetry import loop_timing
-from autopilot.geodesy import DEFAULT_HOME, LocalTangentPlane
-from autopilot.loop_stats import HIST_RELATIVE_ERROR, LogHistogram, LoopStats
 from autopilot.sim_link_loop import FlightLoop
-from autopilot.state import VehicleState
+from autopilot.vehicle.commander import Commander
+from octo_core.airframe import load_airframe
+from octo_core.geodesy import DEFAULT_HOME, LocalTangentPlane
+from octo_core.loop_stats import HIST_RELATIVE_ERROR, LogHistogram, LoopStats
+from octo_core.state import VehicleState
 from processes import free_port
 
 QUANTILES = (0.0, 0.01, 0.5, 0.9, 0.99, 0.999, 1.0)

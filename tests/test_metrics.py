@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.timeseries import TIMESERIES_COLUMNS
 from gcs_tools.runs.metrics import compute_metrics, write_metrics
+from octo_core.timeseries import TIMESERIES_COLUMNS
 
 DT = 1e-3
 T_MAX = 9.8
@@ -219,7 +219,7 @@ def _step_flight_with_landing() -> dict[str, np.ndarray]:
     """A perfect flight as `record --until-landed` sees it: 1 s ground idle, OCTO_STEP to 1 m at t = 1 s,
     held 20 s, NAV_LAND's descent to rest at the ground, touchdown, 1 s of ground idle (the reference
     GROUND_PUSH_M below the vehicle) until disarm, and `landed` from a 1 Hz stream, late."""
-    from autopilot.gcs.segments import Descent, packed
+    from autopilot.vehicle.segments import Descent, packed
     c = base_columns(27.0)
     t = c["t"]
     descent = Descent(packed(np.array([1.0, 1.0, -1.0])), speed=0.5, ramp=1.0, ground_down=0.0)
@@ -252,7 +252,7 @@ def test_a_perfect_step_flight_with_its_landing_and_ground_idle_is_perfect() -> 
 
 
 def test_a_smooth_climb_is_the_takeoff_and_the_settle_window_counts_from_the_mission() -> None:
-    from autopilot.gcs.segments import Quintic, packed
+    from autopilot.vehicle.segments import Quintic, packed
     c = base_columns(20.0)
     t = c["t"]
     climb = Quintic(packed(np.zeros(3)), np.array([0.0, 0.0, -2.5]), 0.0, 4.0)

@@ -9,15 +9,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from autopilot.timeseries import TIMESERIES_COLUMNS, read_csv
-from gcs_tools.inprocess import RunConfig, run_in_process
-from gcs_tools.launcher import ChildFailed
-from gcs_tools.over_link import run_over_link
+from gcs_tools.orchestrator.inprocess import RunConfig, run_in_process
+from gcs_tools.orchestrator.launcher import ChildFailed
+from gcs_tools.orchestrator.over_link import run_over_link
+from octo_core.timeseries import TIMESERIES_COLUMNS, read_csv
 
 
 def test_demo_over_the_link_writes_the_in_process_artefacts_and_matches(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    proc = subprocess.run([sys.executable, "-m", "gcs_tools.sim_cli", "demo", "circle", "--duration", "4",
+    proc = subprocess.run([sys.executable, "-m", "gcs_tools.orchestrator.sim_cli", "demo", "circle", "--duration", "4",
                            "--sim-link-only", "--out", str(out)], capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr[-2000:]
     for name in ("timeseries.csv", "plant.csv", "metrics.json", "path_3d.png", "tracking.png",

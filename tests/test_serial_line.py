@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.loop_stats import HIST_RELATIVE_ERROR
+from octo_core.loop_stats import HIST_RELATIVE_ERROR
 from sitl.link_budget import FIT_UTILISATION, frame_bytes, max_fitting_rate, simulator_link
 from sitl.serial_line import FrameSplitter, LineModel, SerialLineEmulator, _Direction
 

@@ -10,20 +10,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from autopilot.airframe import DEFAULT_AIRFRAME, load_airframe
-from autopilot.timeseries import read_csv
-from gcs_tools import inprocess, sim_cli
-from gcs_tools.inprocess import RunConfig, RunResult
+from gcs_tools.orchestrator import inprocess, sim_cli
+from gcs_tools.orchestrator.inprocess import RunConfig, RunResult
+from octo_core.airframe import DEFAULT_AIRFRAME, load_airframe
+from octo_core.timeseries import read_csv
 from synthetic_flight import synthetic_columns
 
 OPTIONS = ["--in-process", "--out", "--profile", "--gains", "--no-adapt", "--epsilon", "--mass-scale",
            "--seed", "--duration", "--plant-rate", "--control-rate", "--airframe", "--no-figures"]
-DEFAULT_TEXT = resources.files("autopilot").joinpath("airframes", DEFAULT_AIRFRAME).read_text()
+DEFAULT_TEXT = resources.files("octo_core").joinpath("airframes", DEFAULT_AIRFRAME).read_text()
 
 
 @pytest.fixture
 def flights(monkeypatch: pytest.MonkeyPatch) -> list[RunConfig]:
-    """Make gcs_tools.inprocess 'fly' a synthetic run instead; returns the configs flown."""
+    """Make gcs_tools.orchestrator.inprocess 'fly' a synthetic run instead; returns the configs flown."""
     flown: list[RunConfig] = []
 
     def run_in_process(cfg: RunConfig, progress=None) -> RunResult:

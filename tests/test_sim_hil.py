@@ -16,14 +16,14 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.absmc import AbsmcController
-from autopilot.airframe import load_airframe
-from autopilot.geodesy import DEFAULT_HOME, LocalTangentPlane
+from autopilot.control.absmc import AbsmcController
 from autopilot.sim_link_loop import FlightLoop, RealtimeRunner
-from autopilot.sim_link_messages import MSG_ID_ESC_STATUS, MSG_ID_HIL_GPS
-from autopilot.transport import LinkCounters
-from gcs_tools import sim_cli
-from gcs_tools.sim_hil import BudgetRefused, HilConfig, choose_sensor_rate, run_hil
+from gcs_tools.orchestrator import sim_cli
+from gcs_tools.orchestrator.sim_hil import BudgetRefused, HilConfig, choose_sensor_rate, run_hil
+from octo_core.airframe import load_airframe
+from octo_core.geodesy import DEFAULT_HOME, LocalTangentPlane
+from octo_core.sim_link_messages import MSG_ID_ESC_STATUS, MSG_ID_HIL_GPS
+from octo_core.transport import LinkCounters
 from sitl import server
 from sitl.link_budget import simulator_link
 from sitl.plant import Plant

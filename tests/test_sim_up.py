@@ -11,14 +11,16 @@ import time
 
 import pytest
 
-from gcs_tools.launcher import port_free
-from gcs_tools.stack import StackPorts
+from gcs_tools.orchestrator.launcher import port_free
+from gcs_tools.orchestrator.stack import StackPorts
+
+OCTO_SIM = [sys.executable, "-m", "gcs_tools.orchestrator.sim_cli"]  # octo-sim, from this interpreter
 
 INSTANCE = 37  # away from a stack a developer may have up on the default ports
 
 
 def start_up(*extra: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "gcs_tools.sim_cli", "up", "--instance", str(INSTANCE), *extra],
+    return subprocess.Popen([*OCTO_SIM, "up", "--instance", str(INSTANCE), *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
 
 
@@ -122,7 +124,7 @@ def test_busy_port_is_refused_with_a_hint() -> None:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         s.bind(("127.0.0.1", ports.sim))
         s.listen()
-        proc = subprocess.run([sys.executable, "-m", "gcs_tools.sim_cli", "up", "--instance", str(INSTANCE)],
+        proc = subprocess.run([*OCTO_SIM, "up", "--instance", str(INSTANCE)],
                               capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert f"tcp {ports.sim}" in proc.stderr and "--instance" in proc.stderr

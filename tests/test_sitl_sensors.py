@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from autopilot.geodesy import DEFAULT_HOME, LocalTangentPlane
-from autopilot.state import VehicleState, quaternion_from_euler
+from octo_core.geodesy import DEFAULT_HOME, LocalTangentPlane
+from octo_core.state import VehicleState, quaternion_from_euler
 from sitl.sensors import (
     MAG_FIELD_NED_GAUSS,
     REALISTIC_NOISE,

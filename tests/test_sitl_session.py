@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.airframe import load_airframe
-from autopilot.geodesy import LocalTangentPlane
 from autopilot.sim_link import actuator_controls
-from autopilot.sim_link_messages import MSG_ID_ESC_STATUS, MSG_ID_HIL_STATE_QUATERNION, MSG_ID_ODOMETRY
-from autopilot.state import VehicleState
+from octo_core.airframe import load_airframe
+from octo_core.geodesy import LocalTangentPlane
+from octo_core.sim_link_messages import MSG_ID_ESC_STATUS, MSG_ID_HIL_STATE_QUATERNION, MSG_ID_ODOMETRY
+from octo_core.state import VehicleState
 from sitl.plant import Plant
 from sitl.server import SessionConfig, SimulatorSession
 

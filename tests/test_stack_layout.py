@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 
-from gcs_tools.stack import StackConfig, StackPorts, lockstep_placement, shared_lockstep_core, specs
+from gcs_tools.orchestrator.stack import StackConfig, StackPorts, lockstep_placement, shared_lockstep_core, specs
 
 
 def test_two_cores_give_a_core_each_and_polling_one_core_shares_and_sleeps() -> None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from autopilot.timeseries import EXTRA_COLUMNS, TIMESERIES_COLUMNS, TimeseriesError, read_csv, write_csv
+from octo_core.timeseries import EXTRA_COLUMNS, TIMESERIES_COLUMNS, TimeseriesError, read_csv, write_csv
 
 
 def columns(n: int = 500, seed: int = 0) -> dict[str, np.ndarray]:

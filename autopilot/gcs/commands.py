@@ -41,21 +41,21 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.gcs.commander import FORCE_MAGIC, Commander
-from autopilot.gcs.mission import (
+from autopilot.gcs.peer import Peer
+from autopilot.gcs.telemetry import ON_REQUEST, STREAMABLE, StreamScheduler, Telemetry
+from autopilot.vehicle.commander import FORCE_MAGIC, Commander
+from autopilot.vehicle.mission import (
     GLOBAL_AMSL_FRAMES,
     GLOBAL_FRAMES,
-    INT32_MAX,
     LOCAL_FRAMES,
     MAX_RADIUS_M,
     MAX_RANGE_M,
     MAX_SPEED_M_S,
     MissionItem,
-    Peer,
     yaw_ok,
 )
-from autopilot.gcs.modes import mode_from_custom, mode_from_do_set_mode
-from autopilot.gcs.telemetry import ON_REQUEST, STREAMABLE, StreamScheduler, Telemetry
+from autopilot.vehicle.modes import mode_from_custom, mode_from_do_set_mode
+from octo_core.mission_wire import INT32_MAX
 
 M = mavlink
 ACK_HISTORY = 256  # COMMAND_ACKs kept for logs and tests: a long session's memory stays flat

@@ -27,15 +27,16 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.gcs.commander import Commander
 from autopilot.gcs.commands import CommandHandler
-from autopilot.gcs.feasibility import check_mission
-from autopilot.gcs.mission import MissionProtocol, Peer
-from autopilot.gcs.modes import base_mode
+from autopilot.gcs.mission_protocol import MissionProtocol
 from autopilot.gcs.params import ParamProtocol, build_table
+from autopilot.gcs.peer import Peer
 from autopilot.gcs.telemetry import CONTROL_STREAMS, StreamScheduler, Telemetry, control_intervals
-from autopilot.sim_link_messages import encode, new_codec
-from autopilot.transport import report_dropped
+from autopilot.vehicle.commander import Commander
+from autopilot.vehicle.feasibility import check_mission
+from autopilot.vehicle.modes import base_mode
+from octo_core.sim_link_messages import encode, new_codec
+from octo_core.transport import report_dropped
 
 GCS_BIND_PORT, GCS_REMOTE_PORT, GCS_RATE_HZ = 18570, 14550, 10.0
 API_BIND_PORT, API_REMOTE_PORT, API_RATE_HZ = 14580, 14540, 50.0

@@ -11,7 +11,7 @@ another param_type, whose value would be an integer's bytes read as a float (byt
 encoding: INT32 1 is REAL32 1.4e-45, a value in range for most parameters).
 
 Changes take effect at once: controller gains are written into
-`AbsmcController.packed_gains` (offsets `autopilot.gains.G_*`), which the kernel reads on
+`AbsmcController.packed_gains` (offsets `autopilot.control.gains.G_*`), which the kernel reads on
 every step; flight settings into the Commander's `FlightSettings`; stream rates into the
 telemetry scheduler.
 """
@@ -24,8 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.absmc import LMA_HISTORY, N_MASS, AbsmcController
-from autopilot.gains import (
+from autopilot.control.absmc import LMA_HISTORY, N_MASS, AbsmcController
+from autopilot.control.gains import (
     CHANNELS,
     G_A,
     G_A3,
@@ -44,8 +44,9 @@ from autopilot.gains import (
     G_THRUST_HEADROOM,
     G_TILT_MAX,
 )
-from autopilot.gcs.mission import MAX_RANGE_M, Peer
-from autopilot.gcs.mission_executor import FlightSettings
+from autopilot.gcs.peer import Peer
+from autopilot.vehicle.mission import MAX_RANGE_M
+from autopilot.vehicle.mission_executor import FlightSettings
 
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
 CHANNEL_SUFFIX = {"x": "X", "y": "Y", "roll": "ROLL", "pitch": "PITCH", "z": "Z", "yaw": "YAW"}

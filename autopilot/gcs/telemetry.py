@@ -16,10 +16,10 @@ from collections.abc import Callable
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.gcs.commander import Commander, TickSnapshot
-from autopilot.geodesy import LocalTangentPlane
-from autopilot.loop_stats import LoopStats
-from autopilot.state import euler_from_quaternion
+from autopilot.vehicle.commander import Commander, TickSnapshot
+from octo_core.geodesy import LocalTangentPlane
+from octo_core.loop_stats import LoopStats
+from octo_core.state import euler_from_quaternion
 
 M = mavlink
 ID_SYS_STATUS = M.MAVLINK_MSG_ID_SYS_STATUS
@@ -70,7 +70,7 @@ _CONTROL = (M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | M.MAV_SYS_STATUS_SENS
 
 def loop_timing(stats: LoopStats) -> dict[str, float]:
     """NAMED_VALUE_FLOAT values of the loop: p99 period error and compute time (ms) over the last
-    RECENT_WINDOW_TICKS ticks (autopilot.loop_stats), overruns and failsafe ticks since the start."""
+    RECENT_WINDOW_TICKS ticks (octo_core.loop_stats), overruns and failsafe ticks since the start."""
     period_p99, compute_p99 = stats.recent_p99_ms()
     return {"LOOP_P99": period_p99, "LOOP_CMP": compute_p99, "LOOP_OVR": float(stats.overruns),
             "LOOP_FS": float(stats.failsafe_ticks)}

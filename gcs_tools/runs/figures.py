@@ -27,9 +27,9 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
-from autopilot.airframe import Airframe, AirframeError, load_airframe
-from autopilot.timeseries import read_csv
 from gcs_tools.runs.metrics import flight_phases, rms_window, wrap_angle
+from octo_core.airframe import Airframe, AirframeError, load_airframe
+from octo_core.timeseries import read_csv
 
 if TYPE_CHECKING:
     from mpl_toolkits.mplot3d.axes3d import Axes3D

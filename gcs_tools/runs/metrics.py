@@ -6,7 +6,7 @@ worse shows up in metrics.json. Definitions (t is the `t` column; one row per co
 Phases, from the reference itself (so they need no mission file and hold for every runner).
 The ground is the vehicle's lowest altitude in the run. A row with the vehicle on the ground
 (within GROUND_TOLERANCE_M) and the reference more than GROUND_TOLERANCE_M below it is not
-tracked: it is the autopilot's ground idle (autopilot.gcs.commander.GROUND_PUSH_M below the
+tracked: it is the autopilot's ground idle (autopilot.vehicle.commander.GROUND_PUSH_M below the
 vehicle, holding it down before take-off and between touchdown and disarm). The flight runs
 from the first row that is not ground idle to touchdown: the first later row, once the
 vehicle has been TAKEOFF_HEIGHT_M above the ground, that is ground idle again or has the

@@ -16,13 +16,13 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.airframe import load_airframe
-from autopilot.timeseries import read_csv
-from gcs_tools.inprocess import RunConfig, RunResult
-from gcs_tools.launcher import ChildFailed, ChildSpec, Stack
-from gcs_tools.over_link import STATUS_TIME
-from gcs_tools.stack import StackConfig, StackPorts, shared_lockstep_core, specs, zenoh_options
+from gcs_tools.orchestrator.inprocess import RunConfig, RunResult
+from gcs_tools.orchestrator.launcher import ChildFailed, ChildSpec, Stack
+from gcs_tools.orchestrator.over_link import STATUS_TIME
+from gcs_tools.orchestrator.stack import StackConfig, StackPorts, shared_lockstep_core, specs, zenoh_options
 from gcs_tools.udp_listen import udp_messages
+from octo_core.airframe import load_airframe
+from octo_core.timeseries import read_csv
 
 CIRCLE_PERIOD_S = 10.0
 FLY_BOUND_S = 120.0  # wall seconds beyond the flight's own duration

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from autopilot.jit import kernel
+from octo_core.jit import kernel
 
 
 @kernel

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from autopilot.jit import kernel
+from octo_core.jit import kernel
 
 POCS_ITERATIONS = 40
 

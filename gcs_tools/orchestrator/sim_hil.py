@@ -19,7 +19,7 @@ pauses, which shows the line's own delays on a machine that pauses often.
 
 The autopilot flies the `hil` gain preset by default: the line adds ~12 ms to the loop, and
 the default preset's boundary layer (eps = 0.02) is stable only below ~6 ms of loop delay
-(autopilot/gains.py says why); `--gains default` shows the limit cycle it gets instead.
+(autopilot/control/gains.py says why); `--gains default` shows the limit cycle it gets instead.
 
 With real hardware the two ends are real devices on two machines: `octo-sim hil
 --sitl-serial /dev/ttyUSB0:921600` runs only the plant on the PC's port (after the same
@@ -39,7 +39,7 @@ from typing import TextIO
 import numpy as np
 
 from autopilot.sim_link_loop import STALE_AFTER_S
-from gcs_tools.launcher import ChildSpec, Stack
+from gcs_tools.orchestrator.launcher import ChildSpec, Stack
 from sitl.link_budget import ESC_RATE_HZ, FIT_UTILISATION, GPS_RATE_HZ, Budget, simulator_link
 from sitl.serial_line import LineModel, SerialLineEmulator
 
@@ -77,7 +77,7 @@ class HilConfig:
     gps_rate_hz: float = GPS_RATE_HZ
     max_lag_ms: float = 100.0
     profile: str = "ideal"
-    gains: str = "hil"  # the boundary layer for a loop with delay (autopilot/gains.py)
+    gains: str = "hil"  # the boundary layer for a loop with delay (autopilot/control/gains.py)
     epsilon: float | None = None  # None: the preset's
     sitl_serial: str | None = None  # DEVICE:BAUD of a real port: run the plant only
 
@@ -180,7 +180,7 @@ def sitl_argv(cfg: HilConfig, listen: str, sensor_rate: float) -> list[str]:
 def truth_rms(plant_csv: Path, case: str, t0: float, duration: float, window_start: float) -> float | None:
     """RMS 3-D error of the plant's truth against the reference at the same simulated time
     (flight time = plant time - t0), over [window_start, duration] of flight time."""
-    from autopilot.references import paper_case, sample_trajectory
+    from autopilot.control.references import paper_case, sample_trajectory
 
     if not plant_csv.exists():
         return None
@@ -198,10 +198,10 @@ def truth_rms(plant_csv: Path, case: str, t0: float, duration: float, window_sta
 
 def run_hil(cfg: HilConfig, out_dir: Path, out: TextIO = sys.stderr) -> dict:
     """Fly the case over an emulated serial line; returns the rehearsal report (also printed)."""
-    from autopilot.airframe import load_airframe
-    from autopilot.timeseries import read_csv
     from gcs_tools.runs.figures import make_figures
     from gcs_tools.runs.metrics import DEFAULT_SETTLE_WINDOW_S, compute_metrics
+    from octo_core.airframe import load_airframe
+    from octo_core.timeseries import read_csv
 
     sensor_rate = choose_sensor_rate(cfg)
     budget = cfg.budget(sensor_rate)

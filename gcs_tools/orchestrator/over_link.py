@@ -1,6 +1,6 @@
 """Fly a case through separate `octo-sitl` and `octo-autopilot` processes over MAVLink.
 
-The same flight as `gcs_tools.inprocess`, but the plant and the controller are two OS
+The same flight as `gcs_tools.orchestrator.inprocess`, but the plant and the controller are two OS
 processes joined by the simulator link (lockstep by default). The autopilot writes the
 time series from its own view (`timeseries.csv`), the plant its truth (`plant.csv`). A
 process that dies, or a flight that takes longer than its bound, fails with a message
@@ -14,11 +14,11 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from autopilot.airframe import load_airframe
-from autopilot.timeseries import read_csv
-from gcs_tools.inprocess import RunConfig, RunResult
-from gcs_tools.launcher import ChildFailed, ChildSpec, Stack, free_tcp_port
-from gcs_tools.stack import LockstepPlacement, lockstep_placement
+from gcs_tools.orchestrator.inprocess import RunConfig, RunResult
+from gcs_tools.orchestrator.launcher import ChildFailed, ChildSpec, Stack, free_tcp_port
+from gcs_tools.orchestrator.stack import LockstepPlacement, lockstep_placement
+from octo_core.airframe import load_airframe
+from octo_core.timeseries import read_csv
 
 STATUS_TIME = re.compile(r"\bt=([0-9.]+) s\b")
 FLEW = re.compile(r"flew ([0-9.]+) s at ([0-9.]+)x real time")

@@ -13,8 +13,8 @@ import sys
 import threading
 from typing import TextIO
 
-from gcs_tools.launcher import ChildFailed, Stack, port_free
-from gcs_tools.stack import StackConfig, connect_help, specs
+from gcs_tools.orchestrator.launcher import ChildFailed, Stack, port_free
+from gcs_tools.orchestrator.stack import StackConfig, connect_help, specs
 
 
 class PortsBusy(RuntimeError):

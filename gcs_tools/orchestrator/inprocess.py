@@ -12,10 +12,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autopilot.absmc import AbsmcController
-from autopilot.airframe import Airframe, load_airframe
-from autopilot.references import Trajectory, paper_case, sample_trajectory
-from autopilot.state import euler_from_quaternions
+from autopilot.control.absmc import AbsmcController
+from autopilot.control.references import Trajectory, paper_case, sample_trajectory
+from octo_core.airframe import Airframe, load_airframe
+from octo_core.state import euler_from_quaternions
 from sitl.plant import Plant
 
 CASES = ("step", "circle")

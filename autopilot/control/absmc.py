@@ -17,7 +17,7 @@ under-actuated unit (PAPER_NOTES, "g1 is singular at hover") orders the steps:
 5. Thrust unit (Step 5, eq. 45): w* = [T, Γ], e3 = w* − B x5, u = B⁺ (ẇ* + A3 e3),
    x5 integrated at the control rate, allocated inside the rotor limits.
 
-γ is adapted by LMA (Remark 1, `autopilot.adaptation`). The kernel is a pure function of
+γ is adapted by LMA (Remark 1, `autopilot.control.adaptation`). The kernel is a pure function of
 its arrays; `AbsmcController` keeps them.
 
 Safe output (status STATUS_BAD_STATE): a non-finite or implausible state gives every
@@ -33,11 +33,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.adaptation import lma_update
-from autopilot.airframe import Airframe
-from autopilot.allocation import allocate, pseudo_inverses
-from autopilot.command_filter import filter_step
-from autopilot.gains import (
+from autopilot.control.adaptation import lma_update
+from autopilot.control.allocation import allocate, pseudo_inverses
+from autopilot.control.command_filter import filter_step
+from autopilot.control.gains import (
     CH_PITCH,
     CH_ROLL,
     CH_X,
@@ -60,9 +59,10 @@ from autopilot.gains import (
     Gains,
     preset,
 )
-from autopilot.jit import kernel
-from autopilot.references import Reference
-from autopilot.state import VehicleState
+from autopilot.control.references import Reference
+from octo_core.airframe import Airframe
+from octo_core.jit import kernel
+from octo_core.state import VehicleState
 
 STATUS_OK = 0
 STATUS_BAD_STATE = 1

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from autopilot.references import CircleReference
+from autopilot.control.references import CircleReference
 
 # Rest-to-rest quintic smoothstep s(τ) = 10τ³ − 15τ⁴ + 6τ⁵: peak ṡ = 15/8, peak |s̈| = 10/√3.
 _PEAK_SPEED = 15.0 / 8.0
@@ -146,7 +146,7 @@ class Descent:
 
 
 class CircleAbout:
-    """OCTO_CIRCLE: autopilot.references.CircleReference offset by the centre (paper Case 2).
+    """OCTO_CIRCLE: autopilot.control.references.CircleReference offset by the centre (paper Case 2).
 
     north = cx + r sin(2πt/P), east = cy + r cos(2πt/P), down fixed, from the item's start.
     """

@@ -273,7 +273,7 @@ def parse_airframe(text: str, source: str = "<string>") -> Airframe:
 def load_airframe(path: str | Path | None = None) -> Airframe:
     """Load an airframe TOML file; None loads the paper's vehicle shipped with the package."""
     if path is None:
-        text = (resources.files("autopilot") / "airframes" / DEFAULT_AIRFRAME).read_text()
+        text = (resources.files("octo_core") / "airframes" / DEFAULT_AIRFRAME).read_text()
         return parse_airframe(text, source=f"<package>/airframes/{DEFAULT_AIRFRAME}")
     p = Path(path)
     try:

@@ -29,10 +29,11 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.gcs import segments
-from autopilot.gcs.mission import GLOBAL_AMSL_FRAMES, GLOBAL_FRAMES, MAV_CMD_OCTO_CIRCLE, MAV_CMD_OCTO_STEP, MissionItem
-from autopilot.geodesy import LocalTangentPlane
-from autopilot.state import VehicleState
+from autopilot.vehicle import segments
+from autopilot.vehicle.mission import GLOBAL_AMSL_FRAMES, GLOBAL_FRAMES, MissionItem
+from octo_core.geodesy import LocalTangentPlane
+from octo_core.mission_wire import MAV_CMD_OCTO_CIRCLE, MAV_CMD_OCTO_STEP
+from octo_core.state import VehicleState
 
 TIME_EPS_S = 1e-9
 

@@ -1,11 +1,11 @@
 """`octo-sim`: fly one of the paper's cases and write timeseries.csv, metrics.json and figures.
 
 `octo-sim demo step|circle --in-process` flies the plant and the ABSMC in this process
-(gcs_tools.inprocess). By default it runs through the whole stack (gcs_tools.through_stack):
+(gcs_tools.orchestrator.inprocess). By default it runs through the whole stack (gcs_tools.orchestrator.through_stack):
 octo-sitl, octo-autopilot and the zenoh bridge as processes, the paper's mission uploaded,
 flown and landed by `octo-gcs fly`, the telemetry recorded from zenoh. With --sim-link-only
 only octo-sitl and octo-autopilot run, joined by the simulator link, the autopilot flying
-the case's reference itself (gcs_tools.over_link). Lockstep, or the wall clock with
+the case's reference itself (gcs_tools.orchestrator.over_link). Lockstep, or the wall clock with
 --realtime. Whatever the mode, the artefacts
 are made the same way: metrics and figures from the written CSV file, so that metrics.json
 can be recomputed from timeseries.csv alone.
@@ -22,12 +22,12 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, TextIO
 
-from autopilot.airframe import AirframeError, load_airframe
-from autopilot.gains import PRESETS
+from autopilot.control.gains import PRESETS
 from autopilot.gcs.link import MAX_INSTANCE
-from autopilot.timeseries import read_csv, write_csv
 from gcs_tools.runs.figures import make_figures
 from gcs_tools.runs.metrics import CHANNELS, compute_metrics, write_metrics
+from octo_core.airframe import AirframeError, load_airframe
+from octo_core.timeseries import read_csv, write_csv
 
 PROG = "octo-sim"
 CASES = ("step", "circle")
@@ -171,8 +171,8 @@ def hil(args: argparse.Namespace) -> int:
     """`octo-sim hil`."""
     import json
 
-    from gcs_tools.launcher import ChildFailed
-    from gcs_tools.sim_hil import BudgetRefused, HilConfig, run_hil, run_sitl_on_device
+    from gcs_tools.orchestrator.launcher import ChildFailed
+    from gcs_tools.orchestrator.sim_hil import BudgetRefused, HilConfig, run_hil, run_sitl_on_device
 
     cfg = HilConfig(case=args.case, duration=args.duration, baud=args.baud, latency_s=args.latency_ms / 1e3,
                     jitter_s=args.jitter_ms / 1e3, loss=args.loss, seed=args.seed,
@@ -201,7 +201,7 @@ def _add_plant_and_controller_options(p: argparse.ArgumentParser) -> None:
     """Options shared by `demo` and `up`: which vehicle and controller run."""
     p.add_argument("--airframe", metavar="PATH", default=None,
                    help="airframe TOML file (default: the packaged paper airframe, "
-                        "autopilot/airframes/coax_octo_paper.toml)")
+                        "octo_core/airframes/coax_octo_paper.toml)")
     p.add_argument("--profile", choices=("ideal", "realistic"), default="ideal",
                    help="plant model: the paper's ideal one, or realistic with motor lag, coaxial "
                         "loss, rotor inertia and sensor noise (default: %(default)s)")
@@ -244,8 +244,8 @@ def _add_up_parser(sub: Any) -> None:
 
 def up(args: argparse.Namespace) -> int:
     """`octo-sim up`."""
-    from gcs_tools.sim_up import PortsBusy, run_up
-    from gcs_tools.stack import StackConfig, StackPorts, shared_lockstep_core
+    from gcs_tools.orchestrator.sim_up import PortsBusy, run_up
+    from gcs_tools.orchestrator.stack import StackConfig, StackPorts, shared_lockstep_core
     from gcs_tools.zenoh_bridge import zenoh_config
 
     if args.realtime and math.isinf(args.speed):
@@ -272,7 +272,7 @@ def up(args: argparse.Namespace) -> int:
 
 def make_config(args: argparse.Namespace) -> Any:
     """The in-process RunConfig for the parsed demo arguments."""
-    from gcs_tools.inprocess import RunConfig
+    from gcs_tools.orchestrator.inprocess import RunConfig
 
     return RunConfig(
         case=args.case, profile=args.profile, gains=args.gains, adapt=args.adapt,
@@ -284,16 +284,16 @@ def make_config(args: argparse.Namespace) -> Any:
 
 
 def run_in_process(cfg: Any, progress: Progress | None = None) -> Any:
-    """Fly the case in this process (gcs_tools.inprocess)."""
-    from gcs_tools.inprocess import run_in_process as fly
+    """Fly the case in this process (gcs_tools.orchestrator.inprocess)."""
+    from gcs_tools.orchestrator.inprocess import run_in_process as fly
 
     return fly(cfg, progress=progress)
 
 
 def run_through_stack(cfg: Any, out: Path, progress: Progress | None = None, realtime: bool = False) -> Any:
-    """Fly the case as a mission through the whole stack (gcs_tools.through_stack)."""
-    from gcs_tools.launcher import ChildFailed
-    from gcs_tools.through_stack import run_through_stack as fly
+    """Fly the case as a mission through the whole stack (gcs_tools.orchestrator.through_stack)."""
+    from gcs_tools.orchestrator.launcher import ChildFailed
+    from gcs_tools.orchestrator.through_stack import run_through_stack as fly
 
     try:
         return fly(cfg, out, progress=progress, realtime=realtime)
@@ -302,9 +302,9 @@ def run_through_stack(cfg: Any, out: Path, progress: Progress | None = None, rea
 
 
 def run_over_link(cfg: Any, out: Path, progress: Progress | None = None, realtime: bool = False) -> Any:
-    """Fly the case through separate octo-sitl and octo-autopilot processes (gcs_tools.over_link)."""
-    from gcs_tools.launcher import ChildFailed
-    from gcs_tools.over_link import run_over_link as fly
+    """Fly the case through separate octo-sitl and octo-autopilot processes (gcs_tools.orchestrator.over_link)."""
+    from gcs_tools.orchestrator.launcher import ChildFailed
+    from gcs_tools.orchestrator.over_link import run_over_link as fly
 
     try:
         return fly(cfg, out, progress=progress, realtime=realtime)
@@ -460,7 +460,7 @@ def _fly_and_report(args: argparse.Namespace, cfg: Any, airframe: Any, out: Path
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of octo-sim; returns the process exit code."""
     args = build_parser().parse_args(argv)
-    from gcs_tools.launcher import interrupt_on_sigterm
+    from gcs_tools.orchestrator.launcher import interrupt_on_sigterm
 
     interrupt_on_sigterm()  # SIGTERM stops the children and reports, as Ctrl-C does
     try:

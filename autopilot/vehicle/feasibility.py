@@ -37,8 +37,8 @@ from collections.abc import Sequence
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.gcs.failsafe import TAKEOFF_HEIGHT_M
-from autopilot.gcs.mission import (
+from autopilot.vehicle.failsafe import TAKEOFF_HEIGHT_M
+from autopilot.vehicle.mission import (
     GLOBAL_AMSL_FRAMES,
     GLOBAL_RELATIVE_FRAMES,
     LOCAL_FRAMES,
@@ -47,8 +47,8 @@ from autopilot.gcs.mission import (
     MissionItem,
     Verdict,
 )
-from autopilot.gcs.mission_executor import FlightSettings, target_ned
-from autopilot.geodesy import LocalTangentPlane
+from autopilot.vehicle.mission_executor import FlightSettings, target_ned
+from octo_core.geodesy import LocalTangentPlane
 
 M = mavlink
 NO_POSITION = frozenset((M.MAV_CMD_DO_CHANGE_SPEED, M.MAV_CMD_NAV_RETURN_TO_LAUNCH))

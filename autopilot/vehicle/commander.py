@@ -29,12 +29,12 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.absmc import STATUS_BAD_STATE, AbsmcController
-from autopilot.gains import G_THRUST_FLOOR
-from autopilot.gcs import feasibility, offboard
-from autopilot.gcs.failsafe import LandDetector, Watchdog
-from autopilot.gcs.mission import MAX_ALTITUDE_M, MAX_RANGE_M, MissionItem, MissionStore, Verdict
-from autopilot.gcs.mission_executor import (
+from autopilot.control.absmc import STATUS_BAD_STATE, AbsmcController
+from autopilot.control.gains import G_THRUST_FLOOR
+from autopilot.vehicle import feasibility, offboard
+from autopilot.vehicle.failsafe import LandDetector, Watchdog
+from autopilot.vehicle.mission import MAX_ALTITUDE_M, MAX_RANGE_M, MissionItem, MissionStore, Verdict
+from autopilot.vehicle.mission_executor import (
     Context,
     FlightSettings,
     HoldForever,
@@ -48,9 +48,9 @@ from autopilot.gcs.mission_executor import (
     takeoff_phases,
     target_ned,
 )
-from autopilot.gcs.modes import FlightMode
-from autopilot.geodesy import LocalTangentPlane
-from autopilot.state import VehicleState
+from autopilot.vehicle.modes import FlightMode
+from octo_core.geodesy import LocalTangentPlane
+from octo_core.state import VehicleState
 
 GROUND_PUSH_M = 0.5      # ground idle: the reference this far below the vehicle
 STATE_FRESH_S = 0.5      # wall s: a state older than this is not "fresh" (pre-arm, SYS_STATUS health)

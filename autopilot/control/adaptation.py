@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from autopilot.gains import (
+from autopilot.control.gains import (
     G_GAMMA0,
     G_GAMMA_MAX,
     G_GAMMA_MIN,
@@ -32,7 +32,7 @@ from autopilot.gains import (
     G_S_GATE,
     G_S_NORM,
 )
-from autopilot.jit import kernel
+from octo_core.jit import kernel
 
 
 @kernel

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.sim_link_messages import encode, new_codec
+from octo_core.sim_link_messages import encode, new_codec
 
 SCHEMES = ("tcp", "tcpin", "udp", "udpin", "serial")
 _READ_CHUNK = 65536
@@ -386,7 +386,7 @@ def pin_to_cpu(cpu: int) -> None:
     that CPU: on a virtual machine a wake-up sent to another CPU is an inter-processor
     interrupt, measured here at ~35-45 us, twice per exchange. A CPU each with polling
     (`--spin-us`) avoids the wake-ups instead and lets each process's bookkeeping overlap
-    the other's compute (gcs_tools.stack.lockstep_placement).
+    the other's compute (gcs_tools.orchestrator.stack.lockstep_placement).
     """
     if not hasattr(os, "sched_setaffinity"):
         raise OSError("CPU pinning needs Linux (os.sched_setaffinity)")

@@ -18,7 +18,7 @@ import socket
 import sys
 from dataclasses import dataclass, field
 
-from gcs_tools.launcher import ChildSpec
+from gcs_tools.orchestrator.launcher import ChildSpec
 from sitl.pacing import format_speed
 
 SIM_PORT, GCS_BIND, GCS_REMOTE, API_BIND, API_REMOTE = 4560, 18570, 14550, 14580, 14540
