@@ -13,6 +13,7 @@ RUN groupadd --system --gid 10001 octo \
 
 WORKDIR /opt/octo
 COPY pyproject.toml README.md constraints.txt ./
+COPY octo_core ./octo_core
 COPY sitl ./sitl
 COPY autopilot ./autopilot
 COPY gcs_tools ./gcs_tools

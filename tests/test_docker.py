@@ -21,6 +21,11 @@ import time
 import uuid
 from pathlib import Path
 
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
 import pytest
 import yaml
 from pymavlink.dialects.v20 import common as mavlink
@@ -103,7 +108,10 @@ def test_dockerignore_keeps_the_venv_runs_and_caches_out_and_what_the_image_copi
         assert ignored(junk, patterns), junk
     copied = [src for line in (DOCKER / "Dockerfile").read_text().splitlines() if line.startswith("COPY ")
               for src in line.split()[1:-1]]
-    assert {"pyproject.toml", "README.md", "constraints.txt", "sitl", "autopilot", "gcs_tools"} <= set(copied)
+    packages = {name.split(".")[0] for name in tomllib.loads((ROOT / "pyproject.toml").read_text())
+                ["tool"]["setuptools"]["packages"]}
+    assert packages == {"octo_core", "sitl", "autopilot", "gcs_tools"}
+    assert {"pyproject.toml", "README.md", "constraints.txt", *packages} <= set(copied)  # every package installs
     for src in copied:
         assert not ignored(src, patterns), src
         assert (ROOT / src).exists(), src
