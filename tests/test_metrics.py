@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from gcs_tools.runs.metrics import compute_metrics, write_metrics
+from gcs_tools.runs.metrics import CHATTER_CUTOFF_HZ, compute_metrics, motor_command_spectrum, write_metrics
 from octo_core.timeseries import TIMESERIES_COLUMNS
 
 DT = 1e-3
@@ -178,6 +178,63 @@ def test_chatter_of_a_square_wave_counts_the_last_half_only() -> None:
     c_const = base_columns()
     assert metrics(c_const)["chatter_N"] == 0.0
 
+
+LOW_HZ, HIGH_HZ = 2.3, 37.7  # either side of the cut-off, off the spectrum's bins
+AMPLITUDE = 0.1
+
+
+def sine(t: np.ndarray, hz: float) -> np.ndarray:
+    return AMPLITUDE * np.sin(2 * np.pi * hz * t + 0.3)
+
+
+def test_motor_spectrum_of_sines_below_and_above_the_cutoff_in_the_last_half() -> None:
+    assert LOW_HZ < CHATTER_CUTOFF_HZ < HIGH_HZ
+    c = base_columns()
+    t = c["t"]
+    first_half = t < 10.0
+    for i in range(1, 9):
+        c[f"u{i}"] = 0.5 + sine(t, LOW_HZ)
+    c["u1"][first_half] += sine(t[first_half], HIGH_HZ)  # loud up high in the first half: not counted
+    c["u2"] = 0.5 + sine(t, HIGH_HZ)
+    c["u3"] = 0.5 + sine(t, LOW_HZ) + sine(t, HIGH_HZ)  # equal power either side
+    c["u4"] = np.full_like(t, 0.5)  # does not move: no power anywhere
+    m = metrics(c)
+    spectrum = m["motor_spectrum"]
+    assert spectrum["cutoff_hz"] == CHATTER_CUTOFF_HZ
+    assert spectrum["sample_rate_hz"] == pytest.approx(1 / DT)
+    assert spectrum["window_s"] == pytest.approx([10.0, 20.0])
+    fraction, rms = spectrum["hf_power_fraction"], spectrum["hf_rms"]
+    assert len(fraction) == len(rms) == 8
+    assert fraction[0] < 1e-4 and rms[0] < 1e-3 * AMPLITUDE
+    assert fraction[1] > 1 - 1e-4
+    assert rms[1] == pytest.approx(AMPLITUDE / math.sqrt(2), rel=1e-2)  # a sine's RMS
+    assert fraction[2] == pytest.approx(0.5, abs=1e-2)
+    assert rms[2] == pytest.approx(AMPLITUDE / math.sqrt(2), rel=1e-2)
+    assert fraction[3] == 0.0 and rms[3] == 0.0
+    assert all(f < 1e-4 for f in fraction[4:])
+    assert m["chatter_hf_fraction"] == max(fraction)
+    assert m["chatter_hf_rms"] == max(rms)
+
+
+@pytest.mark.parametrize("rate_hz", [500.0, 50.0])  # the control rate, and the zenoh recording's
+def test_motor_spectrum_at_the_rates_the_series_come_at(rate_hz: float) -> None:
+    t = np.arange(int(20 * rate_hz)) / rate_hz
+    high_hz = 0.4 * rate_hz if rate_hz < 2 * HIGH_HZ else HIGH_HZ  # below this rate's Nyquist
+    spectrum = motor_command_spectrum(t, np.column_stack([sine(t, LOW_HZ), sine(t, high_hz)]))
+    assert spectrum is not None
+    assert spectrum["resolution_hz"] == pytest.approx(0.5)
+    low, high = spectrum["hf_power_fraction"]
+    assert low < 1e-4
+    assert high > 1 - 1e-4
+
+
+def test_motor_spectrum_is_null_when_the_series_cannot_show_it(tmp_path) -> None:
+    slow = np.arange(200) / 15.0  # Nyquist 7.5 Hz, below the cut-off
+    assert motor_command_spectrum(slow, np.column_stack([sine(slow, LOW_HZ)])) is None
+    m = metrics(base_columns())  # no u columns
+    assert m["motor_spectrum"] is None and m["chatter_hf_fraction"] is None and m["chatter_hf_rms"] is None
+    loaded = json.loads(write_metrics(tmp_path / "metrics.json", m).read_text())
+    assert loaded["motor_spectrum"] is None
 
 def test_saturated_fraction_and_thrust_range() -> None:
     c = base_columns()

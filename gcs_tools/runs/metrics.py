@@ -67,6 +67,17 @@ max acos(cos(roll) cos(pitch)). ``final_abs_roll_rad`` / ``final_abs_pitch_rad``
 sample. ``sim_seconds`` = t[-1] - t[0]; ``control_period_s`` the median sample spacing;
 ``real_time_factor`` = sim_seconds / wall_seconds.
 
+Chattering as a spectrum (docs/DESIGN.md §7.2). ``motor_spectrum``: the Welch power spectrum
+(scipy.signal.welch: Hann window, segments of SPECTRUM_SEGMENT_S, half overlap, each
+segment's mean removed, the median sample spacing as the sample rate) of each normalised
+motor command u1..uN over the same last half of the run. Per rotor, ``hf_power_fraction``
+is the share of the command's power above ``cutoff_hz`` (CHATTER_CUTOFF_HZ; 0 for a command
+that does not move at all) and ``hf_rms`` the RMS of the part above it (sqrt of the power
+spectral density integrated over those frequencies). ``chatter_hf_fraction`` and
+``chatter_hf_rms`` are their largest values over the rotors. Read the fraction with the RMS:
+a command that barely moves can have most of its tiny power up high. Null when the series
+has no u columns or its Nyquist frequency is not above the cut-off.
+
 A value that cannot be computed (NaN in the data, an empty window) is written as null.
 """
 from __future__ import annotations
@@ -78,6 +89,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.signal import welch
 
 SETTLE_BAND = 0.02  # settling band as a fraction of the channel's scale
 MIN_SCALE = 0.05  # m or rad: smallest scale, so the tightest band is 1e-3 absolute
@@ -90,6 +102,8 @@ PHASES = ("takeoff", "mission", "landing")
 CHANNELS = ("x", "y", "z", "yaw")
 METRIC_NAMES = ("settling_time_s", "overshoot_pct", "steady_state_error", "final_abs_error")
 THRUST_COLUMNS = tuple(f"T{i}" for i in range(1, 9))
+CHATTER_CUTOFF_HZ = 10.0  # docs/DESIGN.md §7.2: above what the motors and the attitude loop follow
+SPECTRUM_SEGMENT_S = 2.0  # Welch segment length, so the spectrum's resolution is 1 / 2 s
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
@@ -241,6 +255,40 @@ def rms_window(columns: Mapping[str, np.ndarray], case: str,
     return (float(inside[0]), float(inside[-1])) if inside.size else None
 
 
+def motor_command_columns(columns: Mapping[str, np.ndarray]) -> list[str]:
+    """The normalised motor-command columns u1, u2, ... the series carries, in rotor order."""
+    names: list[str] = []
+    while f"u{len(names) + 1}" in columns:
+        names.append(f"u{len(names) + 1}")
+    return names
+
+
+def motor_command_spectrum(t: np.ndarray, commands: np.ndarray,
+                           cutoff_hz: float = CHATTER_CUTOFF_HZ) -> dict[str, Any] | None:
+    """Welch spectrum of each column of `commands` (samples at times t): per column the share of its
+    power above cutoff_hz and the RMS of that part (module docstring). None when the samples cannot
+    resolve the cut-off (Nyquist frequency not above it) or there are fewer than two."""
+    if t.size < 2 or commands.shape[1] == 0:
+        return None
+    fs = 1.0 / float(np.median(np.diff(t)))
+    if not 0.5 * fs > cutoff_hz:
+        return None
+    nperseg = min(t.size, int(round(SPECTRUM_SEGMENT_S * fs)))
+    freq, psd = welch(commands, fs=fs, nperseg=nperseg, axis=0)
+    high = psd[freq > cutoff_hz].sum(axis=0)
+    total = psd.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        fraction = np.where(total > 0.0, high / total, np.where(np.isfinite(total), 0.0, math.nan))
+    return {
+        "cutoff_hz": float(cutoff_hz),
+        "sample_rate_hz": fs,
+        "resolution_hz": float(freq[1] - freq[0]),
+        "window_s": [float(t[0]), float(t[-1])],
+        "hf_power_fraction": fraction.tolist(),
+        "hf_rms": np.sqrt(high * (freq[1] - freq[0])).tolist(),
+    }
+
+
 def compute_metrics(columns: Mapping[str, np.ndarray], *, case: str, profile: str, wall_seconds: float,
                     thrust_min_N: float, thrust_max_N: float,
                     settle_window_start_s: float | None = None) -> dict[str, Any]:
@@ -283,6 +331,9 @@ def compute_metrics(columns: Mapping[str, np.ndarray], *, case: str, profile: st
     saturated = np.any((thrusts <= thrust_min_N + sat_tol) | (thrusts >= thrust_max_N - sat_tol), axis=1)
     half = t >= t[0] + 0.5 * (t[-1] - t[0])
     chatter = float(np.mean(np.abs(np.diff(thrusts[half], axis=0)))) if half.sum() >= 2 else None
+    motor_names = motor_command_columns(c)
+    motor = np.column_stack([c[name] for name in motor_names]) if motor_names else np.empty((t.size, 0))
+    spectrum = motor_command_spectrum(t[half], motor[half])
 
     roll, pitch = c["roll"], c["pitch"]
     tilt = np.degrees(np.arccos(np.clip(np.cos(roll) * np.cos(pitch), -1.0, 1.0)))
@@ -312,6 +363,9 @@ def compute_metrics(columns: Mapping[str, np.ndarray], *, case: str, profile: st
         "thrust_limit_max_N": float(thrust_max_N),
         "saturated_fraction": float(np.mean(saturated)),
         "chatter_N": chatter,
+        "motor_spectrum": spectrum,
+        "chatter_hf_fraction": None if spectrum is None else float(np.max(spectrum["hf_power_fraction"])),
+        "chatter_hf_rms": None if spectrum is None else float(np.max(spectrum["hf_rms"])),
         "max_tilt_deg": float(np.max(tilt)),
         "final_abs_roll_rad": abs(float(roll[-1])),
         "final_abs_pitch_rad": abs(float(pitch[-1])),
