@@ -2,7 +2,7 @@
 
 Geometry is data (PX4's ActuatorEffectivenessRotors shape): an airframe is a list of
 rotors, and the 4×N effectiveness matrix of eq. (6) is derived from it. The paper's
-vehicle (Table 1 with the rotor constants of PAPER_NOTES) ships as the default.
+vehicle (Table 1 with the rotor constants of docs/DESIGN.md §3.4) ships as the default.
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Rigid-body dynamics of the coaxial octorotor (paper eq. 1-12 as PAPER_NOTES reads them).
+"""Rigid-body dynamics of the coaxial octorotor (paper eq. 1-12 with the corrections of docs/DESIGN.md §3).
 
 Pure kernels over float64 arrays (no I/O), compiled with numba. State layout
 (`STATE_*` indices below): position NED, velocity NED, attitude quaternion body→NED
@@ -7,9 +7,9 @@ a quaternion so that the plant stays valid at any attitude a third-party autopil
 reach; eq. (1)-(2) (the Euler-rate map) are used by the controller, and the physics is
 the same rigid body:
 
-    m ξ̈ = m g e3 − T R e3 − K_t ξ̇                      (eq. 10, PAPER_NOTES)
-    J ϑ̇ = Γ − ϑ × Jϑ − K_r ϑ  (+ rotor terms, realistic)  (eq. 3, 5, PAPER_NOTES)
-    T_i = c_i k ω_i²,  Q_i = b ω_i²,  Γ from the rotor geometry (eq. 6)
+    m ξ̈ = m g e3 − T R e3 − K_t ξ̇                      (eq. 10, docs/DESIGN.md §3.1)
+    J ϑ̇ = Γ − ϑ × Jϑ − K_r ϑ  (+ rotor terms, realistic)  (eq. 3, 5, docs/DESIGN.md §3.2, §3.7)
+    T_i = c_i k ω_i²,  Q_i = b ω_i²,  Γ from the rotor geometry (eq. 6, docs/DESIGN.md §3.3)
     ω̇_i = (ω_cmd,i − ω_i) / τ_m  (first-order motor; τ_m = 0: ω follows the command)
 
 `c_i` is 1 for every rotor in the ideal profile and the coaxial loss factor for lower
@@ -120,7 +120,7 @@ def derivative(x: np.ndarray, omega_cmd: np.ndarray, p: np.ndarray, geom: np.nda
     wr = rotor_wrench(omega, p, geom)
     thrust = wr[0]
 
-    # Translation, eq. (10) as PAPER_NOTES reads it: m ξ̈ = m g e3 − T R e3 − K_t ξ̇.
+    # Translation, eq. (10) with world-frame drag (docs/DESIGN.md §3.1): m ξ̈ = m g e3 − T R e3 − K_t ξ̇.
     r = rotation_matrix(q)
     m = p[P_MASS]
     for j in range(3):
@@ -135,7 +135,7 @@ def derivative(x: np.ndarray, omega_cmd: np.ndarray, p: np.ndarray, geom: np.nda
     dx[STATE_QUAT + 2] = 0.5 * (w * qr + qz * pr - qx * rr)
     dx[STATE_QUAT + 3] = 0.5 * (w * rr + qx * qr - qy * pr)
 
-    # Rotation, eq. (3) and (5): J ϑ̇ = Γ − ϑ × Jϑ − K_r ϑ.
+    # Rotation, eq. (3) and (5), friction opposing the rotation (docs/DESIGN.md §3.2): J ϑ̇ = Γ − ϑ × Jϑ − K_r ϑ.
     jx, jy, jz = p[P_JXX], p[P_JYY], p[P_JZZ]
     tx = wr[1] - (qr * jz * rr - rr * jy * qr) - p[P_KR] * pr
     ty = wr[2] - (rr * jx * pr - pr * jz * rr) - p[P_KR] * qr

@@ -1,26 +1,26 @@
-"""Adaptive backstepping sliding mode controller (paper Sec. III, as PAPER_NOTES settles it).
+"""Adaptive backstepping sliding mode controller (paper Sec. III with the corrections of docs/DESIGN.md §4).
 
 Every channel c of x1 = [x, y, φ, θ] and x3 = [z, ψ] (eq. 13) follows the same recursion:
 error e = x_d − x (eq. 18, 29), virtual control α = A e + ẋ_d (eq. 21, 32), sliding surface
 s = α − ẋ = A e + ė (eq. 24, 35), and the law that makes
 
-    ṡ = −e − γ s − Λ sat(s/ε)          (eq. 27/38 with the −e term of PAPER_NOTES)
+    ṡ = −e − γ s − Λ sat(s/ε)          (eq. 27/38 with the −e term, docs/DESIGN.md §4.1; sat: §4.7)
 
-i.e. the desired acceleration a* = ẍ_d + A ė + e + γ s + Λ sat(s/ε). The well-posed
-under-actuated unit (PAPER_NOTES, "g1 is singular at hover") orders the steps:
+i.e. the desired acceleration a* = ẍ_d + A ė + e + γ s + Λ sat(s/ε). g1 (eq. 15) is singular
+at hover, so the under-actuated unit is solved in cascade (docs/DESIGN.md §4.2), in this order:
 
-1. z (Steps 3-4): a*_z → collective T from eq. (10)'s third row.
-2. x, y (Steps 1-2): (a*_x, a*_y) and T, ψ → φ_d, θ_d, clamped to the tilt limit.
-3. φ_d, θ_d → second-order command filter → (φ_c, φ̇_c, φ̈_c), likewise θ.
-4. φ, θ (Steps 1-2 angle rows) and ψ (Step 4) → η̈*; joint torque inversion
+1. z (Steps 3-4): a*_z → collective T from eq. (10)'s third row, bounded (§4.9).
+2. x, y (Steps 1-2): (a*_x, a*_y) and T, ψ → φ_d, θ_d, clamped to the tilt limit (§4.9).
+3. φ_d, θ_d → second-order command filter (§4.3) → (φ_c, φ̇_c, φ̈_c), likewise θ.
+4. φ, θ (Steps 1-2 angle rows) and ψ (Step 4) → η̈*; joint torque inversion (§4.4)
    Γ = J (R_r η̈* + Ṙ_r η̇) + ϑ × Jϑ + K_r ϑ.
-5. Thrust unit (Step 5, eq. 45): w* = [T, Γ], e3 = w* − B x5, u = B⁺ (ẇ* + A3 e3),
-   x5 integrated at the control rate, allocated inside the rotor limits.
+5. Thrust unit (Step 5, eq. 45, §4.5): w* = [T, Γ], e3 = w* − B x5, u = B⁺ (ẇ* + A3 e3),
+   x5 integrated at the control rate, allocated inside the rotor limits (§4.6).
 
-γ is adapted by LMA (Remark 1, `autopilot.control.adaptation`). The kernel is a pure function of
-its arrays; `AbsmcController` keeps them.
+γ is adapted by LMA (Remark 1, §4.8, `autopilot.control.adaptation`). The kernel is a pure
+function of its arrays; `AbsmcController` keeps them.
 
-Safe output (status STATUS_BAD_STATE): a non-finite or implausible state gives every
+Safe output (status STATUS_BAD_STATE, §4.10): a non-finite or implausible state gives every
 rotor the nominal hover thrust m g / N (level, no torque) and leaves the controller's
 memory untouched, so it resumes cleanly when good state returns. A non-finite or
 implausible reference (STATUS_BAD_REFERENCE) is replaced by the last good one (or, before

@@ -1,4 +1,4 @@
-"""LMA adaptation of γ1, γ2 (Remark 1, as PAPER_NOTES "LMA" settles it).
+"""LMA adaptation of γ1, γ2 (Remark 1, as docs/DESIGN.md §4.8 reads it).
 
 Per channel c the cost is taken over the last q samples of the sliding variable ζ = s,
 through its window mean: E = ½ q ζ̄². A higher γ can remove a persistent sliding error

@@ -1,4 +1,4 @@
-"""Control allocation for the thrust unit (Step 5, PAPER_NOTES "Step 5").
+"""Control allocation for the thrust unit (Step 5, docs/DESIGN.md §4.5-§4.6).
 
 B (4×N, eq. 6) maps rotor thrusts to [T, τφ, τθ, τψ]. Inside the rotor limits the
 min-norm split B⁺ w is used; on saturation the wrench is kept by moving in the null

@@ -1,4 +1,4 @@
-"""Second-order command filter (command-filtered backstepping, PAPER_NOTES step 3).
+"""Second-order command filter (command-filtered backstepping, docs/DESIGN.md §4.3).
 
 Gives the roll/pitch references and their first two derivatives without differentiating
 measured signals: ẍ_c = ω² (x_d − x_c) − 2ζω ẋ_c, integrated with the exact

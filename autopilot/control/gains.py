@@ -3,8 +3,9 @@
 Channels, in this order everywhere: the under-actuated unit x1 = [x, y, φ, θ] (Steps 1-2)
 and the fully actuated unit x3 = [z, ψ] (Steps 3-4). Per channel: A (eq. 21/32), Λ (eq.
 27/38) and the adaptive γ (eq. 27/38, adapted by LMA, Remark 1). A3 is the thrust-unit gain
-(eq. 45). PAPER_NOTES "Gains": diagonal per-channel gains; the inner (attitude) channels
-must be faster than the outer (position) ones once the loops are cascaded.
+(eq. 45). Eq. (47)'s matrices have the wrong sizes, so every gain is diagonal, one entry per
+channel, and the inner (attitude) channels must be faster than the outer (position) ones once
+the loops are cascaded (docs/DESIGN.md §5.1).
 """
 from __future__ import annotations
 
@@ -91,7 +92,7 @@ class Gains:
         return v
 
 
-# eq. (47) resized to one diagonal entry per channel (PAPER_NOTES "Gains"), with the
+# eq. (47) resized to one diagonal entry per channel (docs/DESIGN.md §5.1), with the
 # paper's sgn (ε = 0). The paper gives no command filter; ours is shared with the default.
 PAPER = Gains(
     name="paper",
@@ -118,16 +119,13 @@ DEFAULT = Gains(
 )
 
 # For a loop with delay: hardware in the loop, where the state and the commands cross a serial
-# line (at 921600 baud ~5 ms down, ~4 ms up, plus sampling: ~12 ms from a state to the rotors).
-# Inside the boundary layer each channel's sliding variable obeys ds/dt = -(gamma + Lambda/eps) s,
-# a first-order loop that a delay tau destabilises once (gamma + Lambda/eps) tau > pi/2. The
-# default's eps = 0.02 makes that 260 1/s for roll and pitch and 202 1/s for z: stable up to 6
-# and 8 ms, so over the line they limit-cycle at ~20 Hz (thrust swinging between its floor and
-# its ceiling, 11.6 N std, position error still sub-mm). eps = 0.1 gives 60 and 42 1/s: stable
-# up to 26 and 37 ms, 45 deg of phase margin at 13 and 19 ms. The switching gains Lambda, the
-# largest correction, are the default's. Cost: the ideal cases stay within their targets (circle
-# RMS 0.32 mm instead of 0.07), but the realistic profile rejects its disturbances less well
-# (circle RMS 10.9 mm instead of 4.6; mass x 1.3: 36 mm instead of 16).
+# line (docs/DESIGN.md §5.3). Inside the boundary layer each channel's sliding variable obeys
+# ds/dt = -(gamma + Lambda/eps) s, a first-order loop that a delay tau destabilises once
+# (gamma + Lambda/eps) tau > pi/2. The default's eps = 0.02 makes that 260 1/s for roll and pitch
+# and 202 1/s for z: stable up to 6 and 8 ms, less than the line adds, so over it they
+# limit-cycle. eps = 0.1 gives 60 and 42 1/s: stable up to 26 and 37 ms, 45 deg of phase margin
+# at 13 and 19 ms. The switching gains Lambda, the largest correction, are the default's. The
+# price is a weaker rejection of disturbances inside the wider layer (measured: §5.3).
 HIL = replace(DEFAULT, name="hil", epsilon=0.1)
 
 PRESETS: dict[str, Gains] = {g.name: g for g in (DEFAULT, PAPER, HIL)}

@@ -1,7 +1,7 @@
 """Reference trajectories with analytic first and second derivatives (RotorPy's `update(t)` shape).
 
 Positions are NED about home (altitude is −z); yaw in rad. The two paper cases:
-Case 1 step (Sec. IV-A) and Case 2 circle (Sec. IV-B, read as PAPER_NOTES settles it).
+Case 1 step (Sec. IV-A, docs/DESIGN.md §6.1) and Case 2 circle (Sec. IV-B, read as docs/DESIGN.md §6.2 reads it).
 """
 from __future__ import annotations
 
@@ -69,7 +69,7 @@ class StepReference:
 class CircleReference:
     """Case 2: x = r sin(2πt/P), y = r cos(2πt/P), constant altitude and yaw, from t = 0.
 
-    Defaults r = 0.25 m, P = 10 s, altitude 5 m, yaw 0 (PAPER_NOTES "Results").
+    Defaults r = 0.25 m, P = 10 s, altitude 5 m, yaw 0 (docs/DESIGN.md §6.2).
     """
 
     radius: float = 0.25
