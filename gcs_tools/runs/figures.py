@@ -8,7 +8,7 @@ peaks and the envelope of chattering thrusts while drawing a bounded number of p
 
 Made to be read: every figure's subtitle says what was flown (scenario, profile, controller
 and gains, mass scale, airframe: `settings_line` of the run's metrics.json); errors are |e|
-on a log scale (a 0.07 mm steady state is as visible as a 1 m transient) with the metrics'
+on a log scale (a sub-millimetre steady state is as visible as a metre-sized transient) with the metrics'
 RMS window shaded and each channel's RMS over it written; the path is drawn in 3-D and top
 down on equal axes; thrusts are drawn per coaxial pair (from the airframe: the rotors at one
 arm position), one colour per arm, the upper rotor solid and the lower dashed.
