@@ -27,6 +27,7 @@ from autopilot.gcs.link import MAX_INSTANCE
 from gcs_tools.runs.figures import make_figures
 from gcs_tools.runs.metrics import CHANNELS, compute_metrics, write_metrics
 from octo_core.airframe import AirframeError, load_airframe
+from octo_core.cli import CliError, run_command
 from octo_core.timeseries import read_csv, write_csv
 
 PROG = "octo-sim"
@@ -36,10 +37,6 @@ PROGRESS_INTERVAL_S = 0.2
 LOG_PROGRESS_INTERVAL_S = 5.0
 
 Progress = Callable[[float, float], None]
-
-
-class CliError(Exception):
-    """Bad input or an unavailable mode: reported as one line, exit code 2."""
 
 
 def _parse_number(text: str, kind: type, ok: Callable[[Any], bool], want: str) -> Any:
@@ -463,14 +460,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from gcs_tools.orchestrator.launcher import interrupt_on_sigterm
 
     interrupt_on_sigterm()  # SIGTERM stops the children and reports, as Ctrl-C does
-    try:
-        return {"up": up, "hil": hil}.get(args.command, demo)(args)
-    except CliError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"\n{PROG}: interrupted", file=sys.stderr)
-        return 130
+    return run_command(PROG, lambda: {"up": up, "hil": hil}.get(args.command, demo)(args))
 
 
 if __name__ == "__main__":
