@@ -1,8 +1,9 @@
 """Mission items, the paper's two missions, and mission files (QGC WPL 110, QGC .plan).
 
-A `MissionItem` mirrors MISSION_ITEM_INT field for field: x and y are the int32 wire values
+A `MissionItemInt` mirrors MISSION_ITEM_INT field for field: x and y are the int32 wire values
 (local frames: metres x 1e4; global frames: degrees x 1e7; other frames: the raw PARAM5/6),
-params and z are float32 as on the wire, NaN (or INT32_MAX in x/y) meaning "unset".
+params and z are float32 as on the wire, NaN (or INT32_MAX in x/y) meaning "unset". (The
+autopilot's own item, autopilot.vehicle.mission.MissionItem, is the same item in natural units.)
 
 The project's own trajectory items (MAV_CMD_USER range, declared here and in docs/MISSIONS.md):
 
@@ -91,7 +92,7 @@ def has_location(command: int) -> bool:
 
 
 @dataclass(frozen=True, eq=False)
-class MissionItem:
+class MissionItemInt:
     """One mission item, field for field a MISSION_ITEM_INT (x, y: int32 wire values)."""
 
     command: int
@@ -123,7 +124,7 @@ class MissionItem:
             object.__setattr__(self, name, _f32(value))
 
     def __eq__(self, other: object) -> bool:
-        if not isinstance(other, MissionItem):
+        if not isinstance(other, MissionItemInt):
             return NotImplemented
         return all(_same(a, b) for a, b in zip(astuple(self), astuple(other)))
 
@@ -132,14 +133,14 @@ class MissionItem:
 
     @classmethod
     def from_values(cls, command: int, frame: int, params: Sequence[float] = (0.0, 0.0, 0.0, 0.0),
-                    x: float = 0.0, y: float = 0.0, z: float = 0.0, **kw: int) -> MissionItem:
+                    x: float = 0.0, y: float = 0.0, z: float = 0.0, **kw: int) -> MissionItemInt:
         """An item from natural units: x, y in degrees (global) or metres (local); NaN = unset."""
         scale = xy_scale(frame)
         p1, p2, p3, p4 = (list(params) + [0.0] * 4)[:4]
         return cls(command, frame, p1, p2, p3, p4, x=to_wire(x, scale), y=to_wire(y, scale), z=z, **kw)
 
     @classmethod
-    def from_message(cls, msg: Any) -> MissionItem:
+    def from_message(cls, msg: Any) -> MissionItemInt:
         """From a MISSION_ITEM_INT, or a legacy float MISSION_ITEM (x/y scaled by the frame)."""
         if msg.get_type() == "MISSION_ITEM":
             scale = xy_scale(msg.frame)
@@ -157,11 +158,11 @@ class MissionItem:
             self.autocontinue, self.param1, self.param2, self.param3, self.param4, self.x, self.y,
             self.z, self.mission_type)
 
-    def replace(self, **changes: Any) -> MissionItem:
+    def replace(self, **changes: Any) -> MissionItemInt:
         """A copy with some fields changed."""
         values = {f.name: getattr(self, f.name) for f in fields(self)}
         values.update(changes)
-        return MissionItem(**values)
+        return MissionItemInt(**values)
 
     @property
     def x_value(self) -> float:
@@ -202,7 +203,7 @@ def from_wire(wire: int, scale: float) -> float:
     return math.nan if wire == INT32_MAX else wire / scale
 
 
-def numbered(items: Iterable[MissionItem]) -> list[MissionItem]:
+def numbered(items: Iterable[MissionItemInt]) -> list[MissionItemInt]:
     """Items renumbered 0..n-1 with exactly one current item (the first marked, else the first),
     as a mission upload must carry them."""
     items = list(items)
@@ -230,7 +231,7 @@ def _position(north: float, east: float, altitude: float, frame: str, home: Home
 
 def step_mission(north: float = 1.0, east: float = 1.0, altitude: float = 1.0,
                  yaw_deg: float = PAPER_STEP_YAW_DEG, hold_s: float = DEFAULT_STEP_HOLD_S,
-                 frame: str = "local", home: Home = DEFAULT_HOME) -> list[MissionItem]:
+                 frame: str = "local", home: Home = DEFAULT_HOME) -> list[MissionItemInt]:
     """The paper's Case 1: OCTO_STEP to (north, east, altitude) and yaw, hold, then NAV_LAND there."""
     for name, value in (("north", north), ("east", east), ("yaw_deg", yaw_deg)):
         _check(name, value, True, "finite")
@@ -239,14 +240,14 @@ def step_mission(north: float = 1.0, east: float = 1.0, altitude: float = 1.0,
     mav_frame, x, y, z = _position(north, east, altitude, frame, home)
     _, _, _, ground = _position(north, east, 0.0, frame, home)
     return numbered([
-        MissionItem.from_values(OCTO_STEP, mav_frame, (hold_s, 0.0, 0.0, yaw_deg), x, y, z),
-        MissionItem.from_values(MAV_CMD_NAV_LAND, mav_frame, (0.0, 0.0, 0.0, yaw_deg), x, y, ground),
+        MissionItemInt.from_values(OCTO_STEP, mav_frame, (hold_s, 0.0, 0.0, yaw_deg), x, y, z),
+        MissionItemInt.from_values(MAV_CMD_NAV_LAND, mav_frame, (0.0, 0.0, 0.0, yaw_deg), x, y, ground),
     ])
 
 
 def circle_mission(radius: float = 0.25, period: float = 10.0, turns: float = 4.0, altitude: float = 5.0,
                    yaw_deg: float = 0.0, centre_north: float = 0.0, centre_east: float = 0.0,
-                   frame: str = "local", home: Home = DEFAULT_HOME) -> list[MissionItem]:
+                   frame: str = "local", home: Home = DEFAULT_HOME) -> list[MissionItemInt]:
     """The paper's Case 2: OCTO_CIRCLE about the centre, then NAV_LAND where the circle ends."""
     _check("radius", radius, radius > 0, "a positive number of metres")
     _check("period", period, period > 0, "a positive number of seconds")
@@ -259,8 +260,8 @@ def circle_mission(radius: float = 0.25, period: float = 10.0, turns: float = 4.
     end_n, end_e = centre_north + radius * math.sin(phase), centre_east + radius * math.cos(phase)
     _, lx, ly, ground = _position(end_n, end_e, 0.0, frame, home)
     return numbered([
-        MissionItem.from_values(OCTO_CIRCLE, mav_frame, (radius, period, turns, yaw_deg), x, y, z),
-        MissionItem.from_values(MAV_CMD_NAV_LAND, mav_frame, (0.0, 0.0, 0.0, yaw_deg), lx, ly, ground),
+        MissionItemInt.from_values(OCTO_CIRCLE, mav_frame, (radius, period, turns, yaw_deg), x, y, z),
+        MissionItemInt.from_values(MAV_CMD_NAV_LAND, mav_frame, (0.0, 0.0, 0.0, yaw_deg), lx, ly, ground),
     ])
 
 
@@ -270,7 +271,7 @@ def circle_mission(radius: float = 0.25, period: float = 10.0, turns: float = 4.
 class MissionFile:
     """A mission read from a file: its items (seq 0..n-1), the home it names (if any), its origin."""
 
-    items: list[MissionItem]
+    items: list[MissionItemInt]
     home: Home | None
     source: str
     format: str
@@ -334,7 +335,7 @@ def _check_flavour(flavour: str) -> None:
         raise ValueError(f"flavour must be one of {FLAVOURS}, got {flavour!r}")
 
 
-def write_wpl(path: str | Path, items: Sequence[MissionItem], home: Home | None = DEFAULT_HOME,
+def write_wpl(path: str | Path, items: Sequence[MissionItemInt], home: Home | None = DEFAULT_HOME,
               flavour: str = "spec") -> Path:
     """Write a QGC WPL 110 file: home at seq 0 (frame 0, AMSL, as ArduPilot tools and QGC expect),
     then the items from seq 1. The mavproxy flavour writes no home line: MAVProxy uploads every
@@ -417,7 +418,7 @@ def read_wpl(path: str | Path, flavour: str = "spec", home_item: str = "auto") -
     if header not in ("QGC WPL 110", "QGC WPL 120"):
         raise MissionFileError(f"{path}:1: expected the header 'QGC WPL 110', found {header[:40]!r}")
     home: Home | None = None
-    items: list[MissionItem] = []
+    items: list[MissionItemInt] = []
     first = True
     expected_seq: int | None = None
     for lineno, raw in enumerate(lines[1:], start=2):
@@ -453,14 +454,14 @@ def read_wpl(path: str | Path, flavour: str = "spec", home_item: str = "auto") -
             y = _xy_wire(parts[9], command, frame, flavour)
             z = _wpl_float(parts[10], "z")
             autocontinue = _wpl_int(parts[11], "autocontinue", 0, 1)
-            items.append(MissionItem(command, frame, p1, p2, p3, p4, x=x, y=y, z=z, current=current,
+            items.append(MissionItemInt(command, frame, p1, p2, p3, p4, x=x, y=y, z=z, current=current,
                                      autocontinue=autocontinue))
         except ValueError as exc:
             raise MissionFileError(f"{where}: {exc}") from None
     return MissionFile(_renumbered(items), home, str(path), "wpl")
 
 
-def _renumbered(items: list[MissionItem]) -> list[MissionItem]:
+def _renumbered(items: list[MissionItemInt]) -> list[MissionItemInt]:
     """Items renumbered from 0, `current` flags as read (a file's items need not mark one)."""
     return [it.replace(seq=i) for i, it in enumerate(items)]
 
@@ -488,7 +489,7 @@ def _plan_int(value: Any, where: str, lo: int, hi: int) -> int:
     return int(value)
 
 
-def _plan_item(item: Any, where: str) -> MissionItem:
+def _plan_item(item: Any, where: str) -> MissionItemInt:
     """One mission.items[] entry of a .plan (SimpleItem only)."""
     if not isinstance(item, dict):
         raise MissionFileError(f"{where}: expected an object, got {type(item).__name__}")
@@ -517,7 +518,7 @@ def _plan_item(item: Any, where: str) -> MissionItem:
     try:
         # QGroundControl uploads params[4] and [5] x 1e7 whatever the frame (PlanManager).
         x, y = (to_wire(v, 1e7) for v in p[4:6])
-        return MissionItem(command, frame, p[0], p[1], p[2], p[3], x=x, y=y, z=p[6], autocontinue=int(auto))
+        return MissionItemInt(command, frame, p[0], p[1], p[2], p[3], x=x, y=y, z=p[6], autocontinue=int(auto))
     except ValueError as exc:
         raise MissionFileError(f"{where}: {exc}") from None
 

@@ -75,7 +75,7 @@ class RecordStats:
     rejected: int = 0
 
 
-class Recorder:
+class TelemetryRecorder:
     """Collects zenoh telemetry payloads of one vehicle and builds the time-series columns."""
 
     def __init__(self, sysid: int | None = None, *, time_origin: str = "reference",
@@ -237,7 +237,7 @@ class Recorder:
 class TlogWriter:
     """Appends one vehicle's raw MAVLink records (schema.raw_key) to a .tlog file, in arrival order."""
 
-    def __init__(self, path: str | Path, recorder: Recorder) -> None:
+    def __init__(self, path: str | Path, recorder: TelemetryRecorder) -> None:
         self.path = Path(path)
         self.recorder = recorder  # whose vehicle: the one it records (any until it has heard one)
         self.messages = 0

@@ -92,25 +92,25 @@ def test_circle_mission_refuses_bad_options(kw: dict) -> None:
 
 def test_mission_item_checks_its_fields_and_stores_float32() -> None:
     with pytest.raises(ValueError, match="command"):
-        ms.MissionItem(70000)
+        ms.MissionItemInt(70000)
     with pytest.raises(ValueError, match="x must be an integer"):
-        ms.MissionItem(16, x=2**31)
+        ms.MissionItemInt(16, x=2**31)
     with pytest.raises(ValueError, match="param2"):
-        ms.MissionItem(16, param2=math.inf)
+        ms.MissionItemInt(16, param2=math.inf)
     with pytest.raises(ValueError, match="does not fit"):
-        ms.MissionItem.from_values(16, 1, x=300000.0)  # 3e5 m x 1e4 > int32
-    item = ms.MissionItem(16, param1=0.1, param4=math.nan)
+        ms.MissionItemInt.from_values(16, 1, x=300000.0)  # 3e5 m x 1e4 > int32
+    item = ms.MissionItemInt(16, param1=0.1, param4=math.nan)
     assert item.param1 == float(np.float32(0.1)) and math.isnan(item.param4)
-    assert item == ms.MissionItem(16, param1=0.1, param4=math.nan)  # NaN compares equal here
-    nan_xy = ms.MissionItem.from_values(21, 3, x=math.nan, y=math.nan)
+    assert item == ms.MissionItemInt(16, param1=0.1, param4=math.nan)  # NaN compares equal here
+    nan_xy = ms.MissionItemInt.from_values(21, 3, x=math.nan, y=math.nan)
     assert (nan_xy.x, nan_xy.y) == (ms.INT32_MAX, ms.INT32_MAX) and math.isnan(nan_xy.x_value)
 
 
-def _mixed_items() -> list[ms.MissionItem]:
+def _mixed_items() -> list[ms.MissionItemInt]:
     """Both paper missions in both frames, a NaN yaw, a non-location command and a negative local x."""
     items = ms.circle_mission() + ms.step_mission(north=-1.23456) + ms.circle_mission(frame="global")
-    items += [ms.MissionItem.from_values(21, 3, (0, 0, 0, math.nan), math.nan, math.nan, 0.0),
-              ms.MissionItem(mavlink.MAV_CMD_DO_CHANGE_SPEED, 2, 1.0, 2.5, -1.0, 0.0)]
+    items += [ms.MissionItemInt.from_values(21, 3, (0, 0, 0, math.nan), math.nan, math.nan, 0.0),
+              ms.MissionItemInt(mavlink.MAV_CMD_DO_CHANGE_SPEED, 2, 1.0, 2.5, -1.0, 0.0)]
     return items
 
 

@@ -6,7 +6,8 @@ from pymavlink import mavparm
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs_tools import param_files as pf
-from gcs_tools import vehicle as vh
+from gcs_tools import param_transfers as pt
+from gcs_tools import transfers as tr
 
 REAL32, INT32 = mavlink.MAV_PARAM_TYPE_REAL32, mavlink.MAV_PARAM_TYPE_INT32
 PARAMS = [("MIS_SPEED", pf.float32(1.5), REAL32), ("ABS_EPS", pf.float32(0.02), REAL32),
@@ -142,7 +143,7 @@ def value(name: str, v: float, index: int, count: int, kind: int = REAL32) -> ob
 
 
 def test_list_takes_every_index_and_asks_for_the_missing_ones_by_index() -> None:
-    t = vh.ParamList(target_system=1, timeout_s=1.0, retries=1)
+    t = pt.ParamList(target_system=1, timeout_s=1.0, retries=1)
     assert [m.get_type() for m in t.start(0.0)] == ["PARAM_REQUEST_LIST"]
     assert [m.get_type() for m in t.poll(1.0)] == ["PARAM_REQUEST_LIST"]  # no answer: ask for the list again
     for i in (0, 2, 4):
@@ -160,53 +161,53 @@ def test_list_takes_every_index_and_asks_for_the_missing_ones_by_index() -> None
 
 
 def test_list_gives_up_naming_what_is_missing() -> None:
-    t = vh.ParamList(target_system=1, timeout_s=1.0, retries=1)
+    t = pt.ParamList(target_system=1, timeout_s=1.0, retries=1)
     t.start(0.0)
     t.handle(value("P0", 0.0, 0, 3), 0.1)
     t.poll(1.1)
-    with pytest.raises(vh.VehicleTimeout, match=r"PARAM_VALUE for 2 of 3 parameters \(index 1, \.\.\.\) did not "
+    with pytest.raises(tr.VehicleTimeout, match=r"PARAM_VALUE for 2 of 3 parameters \(index 1, \.\.\.\) did not "
                                                 r"come after 2 tries"):
         t.poll(2.1)
 
 
 def test_list_asks_for_at_most_a_batch_of_missing_indices_at_once() -> None:
-    t = vh.ParamList(target_system=1, timeout_s=1.0)
+    t = pt.ParamList(target_system=1, timeout_s=1.0)
     t.start(0.0)
     t.handle(value("P0", 0.0, 0, 100), 0.1)
-    assert [m.param_index for m in t.poll(1.1)] == list(range(1, 1 + vh.PARAM_READ_BATCH))
+    assert [m.param_index for m in t.poll(1.1)] == list(range(1, 1 + pt.PARAM_READ_BATCH))
 
 
 def test_read_by_name_takes_only_that_names_value_and_resends() -> None:
-    t = vh.ParamRead("MIS_SPEED", target_system=1, timeout_s=0.5, retries=1)
+    t = pt.ParamRead("MIS_SPEED", target_system=1, timeout_s=0.5, retries=1)
     (ask,) = t.start(0.0)
     assert (ask.get_type(), ask.param_id, ask.param_index) == ("PARAM_REQUEST_READ", "MIS_SPEED", -1)
     t.handle(value("MIS_SPEED_X", 2.0, 3, 9), 0.1)
     assert not t.done
     assert [m.param_id for m in t.poll(0.5)] == ["MIS_SPEED"]
-    with pytest.raises(vh.VehicleTimeout, match="PARAM_VALUE MIS_SPEED \\(does the vehicle have such a parameter"):
+    with pytest.raises(tr.VehicleTimeout, match="PARAM_VALUE MIS_SPEED \\(does the vehicle have such a parameter"):
         t.poll(1.0)
-    t = vh.ParamRead("MIS_SPEED", target_system=1)
+    t = pt.ParamRead("MIS_SPEED", target_system=1)
     t.start(0.0)
     t.handle(value("MIS_SPEED", 1.5, 3, 9), 0.1)
-    assert t.done and t.param == vh.Param("MIS_SPEED", 1.5, REAL32, 3, 9)
+    assert t.done and t.param == pt.Param("MIS_SPEED", 1.5, REAL32, 3, 9)
 
 
 def test_a_16_character_name_without_its_nul_is_read() -> None:
-    assert vh.param_name(b"ABCDEFGHIJKLMNOP") == "ABCDEFGHIJKLMNOP"
-    assert vh.param_name("MIS_SPEED\x00\x00") == "MIS_SPEED"
+    assert pt.param_name(b"ABCDEFGHIJKLMNOP") == "ABCDEFGHIJKLMNOP"
+    assert pt.param_name("MIS_SPEED\x00\x00") == "MIS_SPEED"
 
 
 def test_set_accepts_the_exact_echo_and_a_different_echo_is_a_refusal() -> None:
-    t = vh.ParamSet("ABS_EPS", 0.02, REAL32, target_system=1)
+    t = pt.ParamSet("ABS_EPS", 0.02, REAL32, target_system=1)
     (msg,) = t.start(0.0)
     assert (msg.get_type(), msg.param_id, msg.param_value, msg.param_type) == ("PARAM_SET", "ABS_EPS",
                                                                               pf.float32(0.02), REAL32)
     assert [m.get_type() for m in t.poll(0.5)] == ["PARAM_SET"]  # the echo was lost: set again
     t.handle(value("ABS_EPS", pf.float32(0.02), 7, 9), 0.6)
     assert t.done and t.param.value == pf.float32(0.02)
-    t = vh.ParamSet("ABS_GAM_X", 100.0, REAL32, target_system=1)
+    t = pt.ParamSet("ABS_GAM_X", 100.0, REAL32, target_system=1)
     t.start(0.0)
     t.handle(value("ABS_GAM", 100.0, 1, 9), 0.1)  # another parameter's value
-    with pytest.raises(vh.ParamRefused, match="ABS_GAM_X 100 refused: the vehicle kept 0.5") as err:
+    with pytest.raises(pt.ParamRefused, match="ABS_GAM_X 100 refused: the vehicle kept 0.5") as err:
         t.handle(value("ABS_GAM_X", 0.5, 2, 9), 0.2)
     assert (err.value.asked, err.value.kept) == (100.0, 0.5)

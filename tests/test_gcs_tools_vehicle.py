@@ -14,10 +14,12 @@ from dataclasses import dataclass, field
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs_tools import gcs_cli
+from gcs_tools import connection, fly_command, gcs_cli, ground_verbs
 from gcs_tools import missions as ms
+from gcs_tools import transfers as tr
 from gcs_tools import vehicle as vh
 from gcs_tools.telemetry_schema import px4_mode
+from octo_core.protocol import ARM_FORCE_MAGIC
 from processes import free_port
 
 pytestmark = pytest.mark.timeout(60)
@@ -61,8 +63,8 @@ class FakeAutopilot:
         self.peer = ("127.0.0.1", client_port)
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
         self.mav.robust_parsing = True
-        self.mission: list[ms.MissionItem] = []
-        self.incoming: list[ms.MissionItem] | None = None
+        self.mission: list[ms.MissionItemInt] = []
+        self.incoming: list[ms.MissionItemInt] | None = None
         self.count = 0
         self.rerequest_at = math.inf
         self.acked_last = False
@@ -178,7 +180,7 @@ class FakeAutopilot:
                 self.rerequest_at = math.inf
                 self._ack(cfg.reject_item[msg.seq])
                 return
-            self.incoming.append(ms.MissionItem.from_message(msg))
+            self.incoming.append(ms.MissionItemInt.from_message(msg))
             if len(self.incoming) == self.count:
                 self.mission, self.incoming, self.acked_last = self.incoming, None, True
                 self.rerequest_at = math.inf
@@ -283,8 +285,8 @@ def link() -> Iterator[tuple[vh.Vehicle, callable]]:
         fake.__exit__()
 
 
-def waypoints(n: int) -> list[ms.MissionItem]:
-    return [ms.MissionItem.from_values(16, 3, (0.0, 1.0, 0.0, math.nan), 47.39 + 1e-5 * i, 8.54, 10.0 + i)
+def waypoints(n: int) -> list[ms.MissionItemInt]:
+    return [ms.MissionItemInt.from_values(16, 3, (0.0, 1.0, 0.0, math.nan), 47.39 + 1e-5 * i, 8.54, 10.0 + i)
             for i in range(n)]
 
 
@@ -324,7 +326,7 @@ def test_every_mission_result_surfaces_and_the_old_mission_stays(link, result: i
     old = ms.step_mission()
     vehicle.upload_mission(old)
     fake.cfg.reject_item = {1: result}
-    with pytest.raises(vh.MissionTransferError) as err:
+    with pytest.raises(tr.MissionTransferError) as err:
         vehicle.upload_mission(waypoints(3))
     name = mavlink.enums["MAV_MISSION_RESULT"][result].name
     assert err.value.result == result and err.value.result_name == name
@@ -335,9 +337,9 @@ def test_every_mission_result_surfaces_and_the_old_mission_stays(link, result: i
 def test_no_space_at_count_and_refused_clear(link) -> None:
     vehicle, start = link
     fake = start(FakeConfig(count_result=mavlink.MAV_MISSION_NO_SPACE, clear_result=mavlink.MAV_MISSION_DENIED))
-    with pytest.raises(vh.MissionTransferError, match=r"upload refused: MAV_MISSION_NO_SPACE"):
+    with pytest.raises(tr.MissionTransferError, match=r"upload refused: MAV_MISSION_NO_SPACE"):
         vehicle.upload_mission(waypoints(2))
-    with pytest.raises(vh.MissionTransferError, match="clear refused: MAV_MISSION_DENIED"):
+    with pytest.raises(tr.MissionTransferError, match="clear refused: MAV_MISSION_DENIED"):
         vehicle.clear_mission()
     assert fake.mission == []
 
@@ -345,7 +347,7 @@ def test_no_space_at_count_and_refused_clear(link) -> None:
 def test_a_request_past_the_end_is_a_protocol_error(link) -> None:
     vehicle, start = link
     start(FakeConfig(request_beyond=True))
-    with pytest.raises(vh.MissionProtocolError, match="asked for item 2 of a 2-item mission"):
+    with pytest.raises(tr.MissionProtocolError, match="asked for item 2 of a 2-item mission"):
         vehicle.upload_mission(waypoints(2))
 
 
@@ -353,7 +355,7 @@ def test_a_silent_vehicle_is_a_timeout_in_bounded_time(link) -> None:
     vehicle, start = link
     fake = start(FakeConfig(silent=True))
     t0 = time.monotonic()
-    with pytest.raises(vh.VehicleTimeout, match="MISSION_REQUEST_INT after MISSION_COUNT 2 did not come after 6 tries"):
+    with pytest.raises(tr.VehicleTimeout, match="MISSION_REQUEST_INT after MISSION_COUNT 2 did not come after 6 tries"):
         vehicle.upload_mission(waypoints(2))
     assert time.monotonic() - t0 < 4.0
     assert fake.received.count("MISSION_COUNT") == 6  # the first try and 5 resends
@@ -362,13 +364,13 @@ def test_a_silent_vehicle_is_a_timeout_in_bounded_time(link) -> None:
 def test_commands_ack_and_refusals_carry_the_reason(link) -> None:
     vehicle, start = link
     fake = start(FakeConfig(arm_result=mavlink.MAV_RESULT_DENIED, arm_reason="Preflight Fail: no GPS"))
-    with pytest.raises(vh.CommandError, match="COMPONENT_ARM_DISARM refused: MAV_RESULT_DENIED; vehicle says: "
+    with pytest.raises(tr.CommandError, match="COMPONENT_ARM_DISARM refused: MAV_RESULT_DENIED; vehicle says: "
                                               "Preflight Fail: no GPS"):
         vehicle.arm()
     fake.cfg.arm_result = mavlink.MAV_RESULT_ACCEPTED
     vehicle.arm()
     vehicle.wait_armed(True, 2.0)
-    with pytest.raises(vh.CommandError, match="MAV_RESULT_UNSUPPORTED"):
+    with pytest.raises(tr.CommandError, match="MAV_RESULT_UNSUPPORTED"):
         vehicle.command(mavlink.MAV_CMD_DO_SET_ROI_LOCATION)
     vehicle.land()
     vehicle.disarm()
@@ -379,7 +381,7 @@ def test_a_refusal_reports_its_own_statustext_not_one_that_arrived_meanwhile(lin
     vehicle, start = link
     start(FakeConfig(arm_result=mavlink.MAV_RESULT_DENIED, arm_reason="Arming denied: no fresh state",
                      reason_after_ack=True, stale_text="Mission accepted: 2 items"))
-    with pytest.raises(vh.CommandError) as err:
+    with pytest.raises(tr.CommandError) as err:
         vehicle.arm()
     assert err.value.reason == "Arming denied: no fresh state"
     assert str(err.value).endswith("vehicle says: Arming denied: no fresh state")
@@ -393,11 +395,11 @@ def test_refusal_reason_picks_the_commands_own_text_within_the_window() -> None:
              (1.02, crit, "Failsafe: something"),
              (1.03, crit, "Arming denied: no fresh state"),
              (9.0, crit, "Arming denied: later")]  # after the window
-    assert vh.refusal_reason(texts, 1.0, 1.5, arming) == "Arming denied: no fresh state"
-    assert vh.refusal_reason(texts, 1.0, 1.5) == "Arming denied: no fresh state"  # the latest serious one
-    assert vh.refusal_reason(texts[:3], 1.0, 1.5, arming) == "Failsafe: something"  # no own words: serious
-    assert vh.refusal_reason(texts[:2], 1.0, 1.5, arming) == ""  # INFO explains no refusal
-    assert vh.refusal_reason([(1.1, warn, "Takeoff denied: disarmed")], 1.0, 1.5) == "Takeoff denied: disarmed"
+    assert tr.refusal_reason(texts, 1.0, 1.5, arming) == "Arming denied: no fresh state"
+    assert tr.refusal_reason(texts, 1.0, 1.5) == "Arming denied: no fresh state"  # the latest serious one
+    assert tr.refusal_reason(texts[:3], 1.0, 1.5, arming) == "Failsafe: something"  # no own words: serious
+    assert tr.refusal_reason(texts[:2], 1.0, 1.5, arming) == ""  # INFO explains no refusal
+    assert tr.refusal_reason([(1.1, warn, "Takeoff denied: disarmed")], 1.0, 1.5) == "Takeoff denied: disarmed"
 
 
 def test_commands_are_resent_until_acked(link) -> None:
@@ -408,7 +410,7 @@ def test_commands_are_resent_until_acked(link) -> None:
     assert confirmations == [0, 1, 2, 3] and fake.armed
     fake.cfg.ignore_commands = 5  # more than the retries
     t0 = time.monotonic()
-    with pytest.raises(vh.VehicleTimeout, match="command COMPONENT_ARM_DISARM: COMMAND_ACK did not come after 5 tries"):
+    with pytest.raises(tr.VehicleTimeout, match="command COMPONENT_ARM_DISARM: COMMAND_ACK did not come after 5 tries"):
         vehicle.disarm()
     assert time.monotonic() - t0 < 3.5
 
@@ -438,7 +440,7 @@ def test_wait_heartbeat_is_bounded_and_ignores_ground_stations() -> None:
         gcs.sendto(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(mav), vehicle.local_address)
         gcs.close()
         t0 = time.monotonic()
-        with pytest.raises(vh.VehicleTimeout, match="no HEARTBEAT from an autopilot"):
+        with pytest.raises(tr.VehicleTimeout, match="no HEARTBEAT from an autopilot"):
             vehicle.wait_heartbeat(0.3)
         assert time.monotonic() - t0 < 1.0
 
@@ -447,22 +449,22 @@ def test_a_udp_port_in_use_is_refused_clearly() -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
         taken.bind(("127.0.0.1", 0))
         port = taken.getsockname()[1]
-        with pytest.raises(vh.LinkError, match=f"UDP port {port} is already in use"):
+        with pytest.raises(connection.LinkError, match=f"UDP port {port} is already in use"):
             vh.Vehicle(f"udpin:127.0.0.1:{port}")
 
 
 def test_with_instance_adds_to_the_port() -> None:
-    assert vh.with_instance("udpin:127.0.0.1:14540", 2) == "udpin:127.0.0.1:14542"
-    assert vh.with_instance("tcp:localhost:5760", 0) == "tcp:localhost:5760"
+    assert connection.with_instance("udpin:127.0.0.1:14540", 2) == "udpin:127.0.0.1:14542"
+    assert connection.with_instance("tcp:localhost:5760", 0) == "tcp:localhost:5760"
     with pytest.raises(ValueError):
-        vh.with_instance("/dev/ttyUSB0", 1)
-    assert vh.with_instance("/dev/ttyUSB0:921600", 0) == "/dev/ttyUSB0:921600"  # a baud rate, not a port
+        connection.with_instance("/dev/ttyUSB0", 1)
+    assert connection.with_instance("/dev/ttyUSB0:921600", 0) == "/dev/ttyUSB0:921600"  # a baud rate, not a port
     for connect, instance in (("udpin:127.0.0.1:99999", 0), ("udpout:127.0.0.1:70000", 0),
                               ("udpin:127.0.0.1:65000", 999)):
         with pytest.raises(ValueError, match="outside 0-65535"):
-            vh.with_instance(connect, instance)
-    with pytest.raises(vh.LinkError, match="outside 0-65535"):
-        vh.open_mavlink("udpin:127.0.0.1:99999")  # it raised OverflowError from bind()
+            connection.with_instance(connect, instance)
+    with pytest.raises(connection.LinkError, match="outside 0-65535"):
+        connection.open_mavlink("udpin:127.0.0.1:99999")  # it raised OverflowError from bind()
 
 
 # --- the state machines without sockets ---------------------------------------------------
@@ -476,7 +478,7 @@ def _ack(result: int = 0) -> object:
 
 
 def test_upload_state_machine_resends_count_then_last_item_and_ignores_a_stale_ack() -> None:
-    up = vh.MissionUpload(waypoints(2), target_system=1, timeout_s=0.5, retries=2)
+    up = tr.MissionUpload(waypoints(2), target_system=1, timeout_s=0.5, retries=2)
     assert [m.get_type() for m in up.start(0.0)] == ["MISSION_COUNT"]
     assert up.handle(_ack(), 0.1) == [] and not up.done  # a late ACK of an earlier upload
     assert up.poll(0.4) == []
@@ -485,20 +487,20 @@ def test_upload_state_machine_resends_count_then_last_item_and_ignores_a_stale_a
     assert [(m.get_type(), m.seq) for m in up.handle(_request(1), 0.7)] == [("MISSION_ITEM_INT", 1)]
     assert [(m.get_type(), m.seq) for m in up.poll(1.2)] == [("MISSION_ITEM_INT", 1)]  # the ACK was lost?
     assert up.poll(1.7) and not up.poll(1.8)
-    with pytest.raises(vh.VehicleTimeout, match="MISSION_ACK after the last item did not come after 3 tries"):
+    with pytest.raises(tr.VehicleTimeout, match="MISSION_ACK after the last item did not come after 3 tries"):
         up.poll(2.2)
 
 
 def test_upload_state_machine_refuses_an_early_accept() -> None:
-    up = vh.MissionUpload(waypoints(3), target_system=1)
+    up = tr.MissionUpload(waypoints(3), target_system=1)
     up.start(0.0)
     up.handle(_request(0), 0.1)
-    with pytest.raises(vh.MissionProtocolError, match="ACCEPTED after 1 of 3 items"):
+    with pytest.raises(tr.MissionProtocolError, match="ACCEPTED after 1 of 3 items"):
         up.handle(_ack(), 0.2)
 
 
 def test_download_state_machine_re_requests_and_acks() -> None:
-    down = vh.MissionDownload(target_system=1, timeout_s=0.5, retries=1)
+    down = tr.MissionDownload(target_system=1, timeout_s=0.5, retries=1)
     assert [m.get_type() for m in down.start(0.0)] == ["MISSION_REQUEST_LIST"]
     out = down.handle(mavlink.MAVLink_mission_count_message(245, 190, 2, 0), 0.1)
     assert [(m.get_type(), m.seq) for m in out] == [("MISSION_REQUEST_INT", 0)]
@@ -512,7 +514,7 @@ def test_download_state_machine_re_requests_and_acks() -> None:
 
 
 def test_command_state_machine_waits_while_in_progress() -> None:
-    cmd = vh.CommandTransfer(400, [1], target_system=1, timeout_s=0.5, retries=1)
+    cmd = tr.CommandTransfer(400, [1], target_system=1, timeout_s=0.5, retries=1)
     assert cmd.start(0.0)[0].confirmation == 0
     assert cmd.poll(0.5)[0].confirmation == 1
     ack = mavlink.MAVLink_command_ack_message(400, mavlink.MAV_RESULT_IN_PROGRESS, 50, 0, 245, 190)
@@ -637,11 +639,11 @@ def test_octo_gcs_without_vehicle_fails_in_bounded_time(capsys) -> None:
 
 
 def test_a_vehicle_that_keeps_asking_for_the_same_item_is_given_up_on() -> None:
-    up = vh.MissionUpload(waypoints(2), target_system=1, timeout_s=0.5, retries=2)
+    up = tr.MissionUpload(waypoints(2), target_system=1, timeout_s=0.5, retries=2)
     up.start(0.0)
     for k in range(3):
         assert up.handle(_request(0), 0.1 * (k + 1))
-    with pytest.raises(vh.VehicleTimeout, match="asked for item 0 3 times more"):
+    with pytest.raises(tr.VehicleTimeout, match="asked for item 0 3 times more"):
         up.handle(_request(0), 0.4)
 
 
@@ -673,9 +675,9 @@ def test_octo_gcs_fly_lands_a_mission_that_ends_in_the_air(fake_for_cli, tmp_pat
 # --- arming in `octo-gcs fly`: transient refusals are retried ------------------------------
 
 class ArmingVehicle:
-    """Stands in for Vehicle in gcs_cli.arm_retrying: refusals to raise, then acceptance."""
+    """Stands in for Vehicle in fly_command.arm_retrying: refusals to raise, then acceptance."""
 
-    def __init__(self, *refusals: vh.CommandError) -> None:
+    def __init__(self, *refusals: tr.CommandError) -> None:
         self.refusals = list(refusals)
         self.arms = 0
         self.waits: list[bool] = []  # the `fresh` of each wait_armable
@@ -690,36 +692,36 @@ class ArmingVehicle:
             raise self.refusals.pop(0)
 
 
-def _denied(reason: str, result: int = mavlink.MAV_RESULT_DENIED) -> vh.CommandError:
-    return vh.CommandError(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, result, reason)
+def _denied(reason: str, result: int = mavlink.MAV_RESULT_DENIED) -> tr.CommandError:
+    return tr.CommandError(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, result, reason)
 
 
 def test_an_arm_refused_for_a_transient_reason_is_retried_once_armable_again() -> None:
     v = ArmingVehicle(_denied("Arming denied: no fresh state"), _denied("Arming denied: state invalid"))
-    gcs_cli.arm_retrying(v, time.monotonic() + 60)
+    fly_command.arm_retrying(v, time.monotonic() + 60)
     assert v.arms == 3 and v.waits == [True, True]
 
 
 def test_an_arm_refused_for_a_lasting_reason_is_not_retried() -> None:
     for reason in ("Arming denied: no fresh state, not landed", "Arming denied: mission invalid", "Preflight Fail"):
         v = ArmingVehicle(_denied(reason))
-        with pytest.raises(vh.CommandError, match=reason):
-            gcs_cli.arm_retrying(v, time.monotonic() + 60)
+        with pytest.raises(tr.CommandError, match=reason):
+            fly_command.arm_retrying(v, time.monotonic() + 60)
         assert v.arms == 1 and v.waits == []
 
 
 def test_transient_arm_refusals_are_tried_a_bounded_number_of_times_and_the_reason_kept() -> None:
     v = ArmingVehicle(*[_denied("Arming denied: no fresh state")] * 10)
-    with pytest.raises(vh.CommandError, match="vehicle says: Arming denied: no fresh state"):
-        gcs_cli.arm_retrying(v, time.monotonic() + 60)
-    assert v.arms == gcs_cli.ARM_TRIES
+    with pytest.raises(tr.CommandError, match="vehicle says: Arming denied: no fresh state"):
+        fly_command.arm_retrying(v, time.monotonic() + 60)
+    assert v.arms == fly_command.ARM_TRIES
     v = ArmingVehicle(*[_denied("", mavlink.MAV_RESULT_TEMPORARILY_REJECTED)] * 10)
-    with pytest.raises(vh.CommandError, match="TEMPORARILY_REJECTED"):
-        gcs_cli.arm_retrying(v, time.monotonic() + 60)
-    assert v.arms == gcs_cli.ARM_TRIES
+    with pytest.raises(tr.CommandError, match="TEMPORARILY_REJECTED"):
+        fly_command.arm_retrying(v, time.monotonic() + 60)
+    assert v.arms == fly_command.ARM_TRIES
     v = ArmingVehicle(*[_denied("Arming denied: no fresh state")] * 10)
-    with pytest.raises(vh.CommandError):
-        gcs_cli.arm_retrying(v, time.monotonic() - 1)  # no time left: no retry
+    with pytest.raises(tr.CommandError):
+        fly_command.arm_retrying(v, time.monotonic() - 1)  # no time left: no retry
     assert v.arms == 1
 
 
@@ -753,7 +755,7 @@ def test_octo_gcs_disarm_force_sends_the_force_magic(fake_for_cli, capsys) -> No
     assert _cli(port, "disarm") == 0 and _cli(port, "disarm", "--force") == 0
     assert capsys.readouterr().out == "disarmed\ndisarmed (forced)\n"
     disarms = [m for m in fake.commands if m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM]
-    assert [(m.param1, m.param2) for m in disarms] == [(0, 0), (0, vh.ARM_MAGIC_FORCE)]
+    assert [(m.param1, m.param2) for m in disarms] == [(0, 0), (0, ARM_FORCE_MAGIC)]
 
 
 VERBS = [["arm"], ["disarm"], ["takeoff"], ["land"], ["rtl"], ["hold"], ["mode"], ["param", "get"], ["param", "set"],
@@ -775,8 +777,8 @@ def test_every_verb_option_states_its_default(argv: list[str]) -> None:
 
 
 def test_mode_names_are_px4s_and_a_wrong_one_is_refused_before_the_vehicle(capsys) -> None:
-    assert gcs_cli.PX4_MODES["AUTO.LOITER"] == (4, 3) and gcs_cli.PX4_MODES["POSCTL"] == (3, 0)
-    assert gcs_cli.PX4_MODES["AUTO.MISSION"] == (4, 4) and gcs_cli.PX4_MODES["OFFBOARD"] == (6, 0)
+    assert ground_verbs.PX4_MODES["AUTO.LOITER"] == (4, 3) and ground_verbs.PX4_MODES["POSCTL"] == (3, 0)
+    assert ground_verbs.PX4_MODES["AUTO.MISSION"] == (4, 4) and ground_verbs.PX4_MODES["OFFBOARD"] == (6, 0)
     with pytest.raises(SystemExit) as exit_:
         gcs_cli.main(["mode", "loiter"])
     assert exit_.value.code == 2 and "unknown mode 'loiter'; choose from MANUAL" in capsys.readouterr().err
@@ -794,7 +796,7 @@ def test_a_malformed_parameter_file_is_refused_before_the_vehicle(fake_for_cli, 
 
 def test_octo_gcs_fly_arms_a_vehicle_never_armable_anyway_and_reports_its_reason(fake_for_cli, capsys,
                                                                                 monkeypatch) -> None:
-    monkeypatch.setattr(gcs_cli, "ARMABLE_TIMEOUT_S", 0.5)
+    monkeypatch.setattr(fly_command, "ARMABLE_TIMEOUT_S", 0.5)
     port, start = fake_for_cli
     start(FakeConfig(armable=False, arm_result=mavlink.MAV_RESULT_DENIED, arm_reason="Arming denied: not landed",
                      reason_after_ack=True))

@@ -22,11 +22,11 @@ import zenoh
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs_tools import gcs_cli
+from gcs_tools import gcs_cli, zenoh_commands
 from gcs_tools import telemetry_schema as schema
-from gcs_tools.recorder import Recorder, guess_case
+from gcs_tools.connection import open_mavlink
+from gcs_tools.recorder import TelemetryRecorder, guess_case
 from gcs_tools.runs.metrics import compute_metrics
-from gcs_tools.vehicle import open_mavlink
 from gcs_tools.zenoh_bridge import TelemetryBridge, open_session, run_bridge, zenoh_config
 from octo_core.timeseries import EXTRA_COLUMNS, TIMESERIES_COLUMNS, read_csv, write_csv
 
@@ -376,7 +376,7 @@ def _payloads(t_ms: int, ref_x: float, skip: str | None = None) -> list[dict[str
 
 
 def test_recorder_joins_ticks_and_sets_the_time_origin_at_the_reference_change() -> None:
-    rec = Recorder()
+    rec = TelemetryRecorder()
     for k in range(30):
         for p in _payloads(1000 + 20 * k, ref_x=0.0 if k < 10 else 1.0, skip="attitude" if k == 15 else None):
             rec.add(p)
@@ -390,8 +390,8 @@ def test_recorder_joins_ticks_and_sets_the_time_origin_at_the_reference_change()
     assert cols["roll_ref"][0] == pytest.approx(0.01 + 0.14)  # roll + e_roll
     assert cols["gamma_yaw"][0] == pytest.approx(0.11) and cols["tau_yaw"][0] == pytest.approx(0.21)
     assert rec.wall_seconds == pytest.approx(0.38)  # bridge receive times of the first and last kept rows
-    first = Recorder(time_origin="first")
-    none = Recorder(time_origin="none", duration_s=1.1)  # the autopilot's own clock: up to t = 1.1 s
+    first = TelemetryRecorder(time_origin="first")
+    none = TelemetryRecorder(time_origin="none", duration_s=1.1)  # the autopilot's own clock: up to t = 1.1 s
     for k in range(10):
         for p in _payloads(1000 + 20 * k, ref_x=0.0):
             first.add(p)
@@ -399,18 +399,18 @@ def test_recorder_joins_ticks_and_sets_the_time_origin_at_the_reference_change()
     assert first.columns()["t"][0] == 0.0
     assert list(none.columns()["t"]) == pytest.approx([1.0, 1.02, 1.04, 1.06, 1.08, 1.1])
     with pytest.raises(ValueError, match="nothing received"):
-        Recorder().columns()
+        TelemetryRecorder().columns()
 
 
 def test_recorder_stops_at_duration_or_when_landed_again() -> None:
-    rec = Recorder(duration_s=0.2)
+    rec = TelemetryRecorder(duration_s=0.2)
     for k in range(30):
         for p in _payloads(1000 + 20 * k, ref_x=float(k >= 5)):
             rec.add(p)
         if k == 14:
             assert not rec.done.is_set()
     assert rec.done.is_set() and len(rec.columns()["t"]) == 11  # t = 0 .. 0.2 s
-    landed = Recorder(until_landed=True)
+    landed = TelemetryRecorder(until_landed=True)
     for state in (1, 3, 2, 4):
         landed.add(schema.envelope(1, "status", None, 0.0, {"landed_state": state}))
         assert not landed.done.is_set()
@@ -420,7 +420,7 @@ def test_recorder_stops_at_duration_or_when_landed_again() -> None:
 
 def test_recorder_through_the_bridge_writes_the_flight_core_csv(net: Net, bridged: Bridged, tmp_path: Path) -> None:
     rec_session = net.peer()
-    rec = Recorder(1)
+    rec = TelemetryRecorder(1)
     sub = rec_session.declare_subscriber("octo/1/**", rec.subscriber_callback())
     net.wait_matching("octo/1/telemetry/position")
     src = Source(bridged.port)
@@ -608,7 +608,7 @@ def test_octo_gcs_record_without_data_fails_cleanly(net: Net, tmp_path: Path, ca
 
 def test_recorder_tells_no_reference_from_a_reference_that_never_changed() -> None:
     base = {"sysid": 1, "t_sim_s": 1.0, "t_wall_s": 0.0}
-    rec = Recorder(1)
+    rec = TelemetryRecorder(1)
     rec.add({**base, "topic": "attitude", "roll": 0, "pitch": 0, "yaw": 0, "p": 0, "q": 0, "r": 0})
     with pytest.raises(ValueError, match="no reference received"):
         rec.columns()
@@ -620,7 +620,7 @@ def test_recorder_tells_no_reference_from_a_reference_that_never_changed() -> No
 @pytest.mark.parametrize("armed, landed_state, shown", [(True, 2, True), (True, 3, True), (True, 4, True),
                                                          (True, 1, False), (False, 1, False), (False, 2, False)])
 def test_watch_shows_the_error_only_while_tracking(armed: bool, landed_state: int, shown: bool) -> None:
-    console = gcs_cli.WatchConsole()
+    console = zenoh_commands.WatchConsole()
     console.latest[1] = {"status": {"armed": armed, "landed_state": landed_state, "landed": "x", "mode": "AUTO.LAND"},
                          "position": {"x": 1.0, "y": 1.0, "z": 0.0}, "reference": {"x": 1.0, "y": 1.0, "z": 0.5}}
     (line,) = console.lines()
@@ -662,7 +662,7 @@ def test_a_vehicle_first_heard_without_a_heartbeat_gets_a_status(net: Net, bridg
     finally:
         sub.undeclare()
         src.close()
-    console = gcs_cli.WatchConsole()  # and octo-gcs watch shows such a status
+    console = zenoh_commands.WatchConsole()  # and octo-gcs watch shows such a status
     console.latest[1] = {"status": first}
     assert "octo/1" in console.lines()[0] and "?" in console.lines()[0]
 

@@ -10,6 +10,7 @@ import pytest
 
 from gcs_tools import gcs_cli
 from gcs_tools import param_files as pf
+from gcs_tools import transfers as tr
 from gcs_tools import vehicle as vh
 from processes import free_port
 from test_gcs_e2e import Stack
@@ -30,13 +31,13 @@ def stack(tmp_path_factory) -> Iterator[tuple[Stack, int]]:
         st.stop()
 
 
-def observe(st: Stack, port: int, until: Callable[[vh.VehicleState], bool], timeout: float, what: str) -> None:
+def observe(st: Stack, port: int, until: Callable[[vh.VehicleReport], bool], timeout: float, what: str) -> None:
     """Listen on the verbs' port (no HEARTBEAT, as the verbs) until the vehicle's state satisfies `until`."""
     with vh.Vehicle(f"udpin:127.0.0.1:{port}", heartbeat=False) as v:
         try:
             v.wait_heartbeat(timeout)
             v.wait_for(lambda _m: until(v.state), timeout, what)
-        except vh.VehicleTimeout as exc:
+        except tr.VehicleTimeout as exc:
             raise AssertionError(f"{exc} (autopilot {'running' if st.autopilot.poll() is None else 'exited'}):\n"
                                  f"{st.errors()}") from None
 
