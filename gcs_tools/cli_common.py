@@ -12,6 +12,7 @@ from typing import Any, TextIO
 import zenoh
 from pymavlink.dialects.v20 import common as mavlink
 
+from gcs_tools import mission_files as mf
 from gcs_tools import missions as ms
 from gcs_tools.connection import LinkError, with_instance
 from gcs_tools.transfers import VehicleError, VehicleTimeout
@@ -64,11 +65,11 @@ def zenoh_session(args: argparse.Namespace) -> zenoh.Session:
         raise CliError(str(exc)) from None
 
 
-def read_mission_file(path: str, args: argparse.Namespace) -> ms.MissionFile:
+def read_mission_file(path: str, args: argparse.Namespace) -> mf.MissionFile:
     """A WPL or .plan file read with --flavour and --home-item."""
     try:
-        return ms.read_mission(path, flavour=args.flavour, home_item=args.home_item)
-    except ms.MissionFileError as exc:
+        return mf.read_mission(path, flavour=args.flavour, home_item=args.home_item)
+    except mf.MissionFileError as exc:
         raise CliError(str(exc)) from None
 
 

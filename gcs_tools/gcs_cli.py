@@ -25,6 +25,7 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from gcs_tools import mission_files as mf
 from gcs_tools import missions as ms
 from gcs_tools import param_files as pf
 from gcs_tools.cli_common import PROG
@@ -155,12 +156,12 @@ def _add_common_mission_options(p: argparse.ArgumentParser, case: str | None) ->
 
 def _add_file_options(p: argparse.ArgumentParser, writing: bool) -> None:
     g = p.add_argument_group("mission file")
-    g.add_argument("--flavour", choices=ms.FLAVOURS, default="spec",
+    g.add_argument("--flavour", choices=mf.FLAVOURS, default="spec",
                    help="how the WPL's x/y map to MISSION_ITEM_INT: spec (metres / degrees as MAVLink "
                         "defines them), qgc (x 1e7 for everything, as QGroundControl uploads), mavproxy "
                         "(as MAVProxy 1.8 uploads; no home line); see docs/MISSIONS.md (default: %(default)s)")
     if not writing:
-        g.add_argument("--home-item", choices=ms.HOME_ITEM_CHOICES, default="auto",
+        g.add_argument("--home-item", choices=mf.HOME_ITEM_CHOICES, default="auto",
                        help="whether the first WPL line is home: auto = when it is seq 0, frame 0, "
                             "NAV_WAYPOINT as ArduPilot tools write it (default: %(default)s)")
 

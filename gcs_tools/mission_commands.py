@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from gcs_tools import missions as ms
+from gcs_tools import mission_files as mf
 from gcs_tools.cli_common import build_mission, open_vehicle, print_items, read_mission_file, upload, vehicle_home
 from gcs_tools.transfers import VehicleError
 from octo_core.cli import CliError, Failed
@@ -13,7 +13,7 @@ from octo_core.cli import CliError, Failed
 def cmd_mission(args: argparse.Namespace) -> int:
     items = build_mission(args.case, args, args.home)
     try:
-        path = ms.write_wpl(args.out, items, home=args.home, flavour=args.flavour)
+        path = mf.write_wpl(args.out, items, home=args.home, flavour=args.flavour)
     except OSError as exc:
         raise CliError(f"cannot write {args.out}: {exc.strerror}") from None
     print_items(items)
@@ -46,7 +46,7 @@ def cmd_download(args: argparse.Namespace) -> int:
     print_items(items)
     if args.out:
         try:
-            ms.write_wpl(args.out, items, home=home, flavour=args.flavour)
+            mf.write_wpl(args.out, items, home=home, flavour=args.flavour)
         except OSError as exc:
             raise CliError(f"cannot write {args.out}: {exc.strerror}") from None
         print(f"wrote {len(items)} items to {args.out}"

@@ -467,9 +467,9 @@ def test_a_home_row_then_a_takeoff_is_flown_as_mavproxy_uploads_ardupilot_style_
 
 def _as_mavproxy_uploads(path) -> list[M.MAVLink_mission_item_int_message]:
     """What MAVProxy's `wp load` sends for a WPL file: every line an item (the home line too),
-    x/y scaled by its has_location rule (gcs_tools.missions' `mavproxy` reading)."""
-    from gcs_tools import missions as ms
-    return [it.to_message(1, 1) for it in ms.read_wpl(path, flavour="mavproxy", home_item="no").items]
+    x/y scaled by its has_location rule (gcs_tools.mission_files' `mavproxy` reading)."""
+    from gcs_tools import mission_files as mf
+    return [it.to_message(1, 1) for it in mf.read_wpl(path, flavour="mavproxy", home_item="no").items]
 
 
 @pytest.mark.parametrize("name", ["circle", "step"])
@@ -477,10 +477,11 @@ def test_octo_gcs_mission_files_through_mavproxy_wp_load_fly_or_are_refused_clea
     """The issue's case: MAVProxy uploaded the default file's home row as item 0, a NAV_WAYPOINT
     at ground level; the vehicle accepted it and sat armed on the ground at item 1/3. Now the
     default (spec) file is refused naming the home row, and the --flavour mavproxy file flies."""
+    from gcs_tools import mission_files as mf
     from gcs_tools import missions as ms
     paper = ms.circle_mission() if name == "circle" else ms.step_mission()
-    spec = ms.write_wpl(tmp_path / "spec.waypoints", paper)
-    mavproxy = ms.write_wpl(tmp_path / "mavproxy.waypoints", paper, flavour="mavproxy")
+    spec = mf.write_wpl(tmp_path / "spec.waypoints", paper)
+    mavproxy = mf.write_wpl(tmp_path / "mavproxy.waypoints", paper, flavour="mavproxy")
     h = Harness()
     assert h.upload(_as_mavproxy_uploads(spec)).type == M.MAV_MISSION_INVALID_PARAM7
     assert h.texts[-3:] == ["Mission rejected: item 0 at 0.00 m, no takeoff",
@@ -498,13 +499,14 @@ def test_the_mavproxy_flavour_file_uploaded_as_mavproxy_does_flies_and_disarms(t
 
     from autopilot.gcs.link import EndpointConfig, GcsLink
     from gcs_inprocess import InProcessVehicle
+    from gcs_tools import mission_files as mf
     from gcs_tools import missions as ms
     v = InProcessVehicle(speedup=1e9)
     link = GcsLink(v.commander, [EndpointConfig("127.0.0.1", 0, "127.0.0.1", 9, 10.0)])
     v.link = link
     try:
         v.run(0.2)
-        path = ms.write_wpl(tmp_path / "step.waypoints", ms.step_mission(hold_s=2.0), flavour="mavproxy")
+        path = mf.write_wpl(tmp_path / "step.waypoints", ms.step_mission(hold_s=2.0), flavour="mavproxy")
         items = _as_mavproxy_uploads(path)
         link.dispatch(M.MAVLink_mission_count_message(1, 1, len(items), 0), GCS, time.monotonic())
         for item in items:

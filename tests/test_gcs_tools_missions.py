@@ -11,6 +11,7 @@ from pymavlink import mavwp
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs_tools import gcs_cli
+from gcs_tools import mission_files as mf
 from gcs_tools import missions as ms
 from octo_core.geodesy import DEFAULT_HOME, Home, LocalTangentPlane
 
@@ -55,7 +56,7 @@ def test_circle_mission_is_the_papers_case_2() -> None:
     assert (circle.param1, circle.param2, circle.param3, circle.param4) == (0.25, 10.0, 4.0, 0.0)
     assert (circle.seq, circle.current, land.seq, land.current) == (0, 1, 1, 0)
     # Four whole turns end where the circle starts: north 0, east r; land there, on the ground.
-    assert (land.command, land.frame, land.x, land.y, land.z) == (ms.MAV_CMD_NAV_LAND, 1, 0, 2500, 0.0)
+    assert (land.command, land.frame, land.x, land.y, land.z) == (mavlink.MAV_CMD_NAV_LAND, 1, 0, 2500, 0.0)
 
 
 def test_step_mission_is_the_papers_case_1_and_options_reach_the_items() -> None:
@@ -76,7 +77,7 @@ def test_step_mission_is_the_papers_case_1_and_options_reach_the_items() -> None
 def test_global_frame_places_the_mission_about_home_to_a_centimetre() -> None:
     home = Home(-35.363261, 149.165230, 584.0)
     step, land = ms.step_mission(frame="global", home=home)
-    assert step.frame == ms.MAV_FRAME_GLOBAL_RELATIVE_ALT and step.z == 1.0 and land.z == 0.0
+    assert step.frame == mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT and step.z == 1.0 and land.z == 0.0
     ned = LocalTangentPlane(home).geodetic_to_ned(step.x_value, step.y_value, home.alt_m)
     assert np.allclose(ned[:2], [1.0, 1.0], atol=0.012)
     circle, _ = ms.circle_mission(frame="global", home=home)
@@ -114,17 +115,17 @@ def _mixed_items() -> list[ms.MissionItemInt]:
     return items
 
 
-@pytest.mark.parametrize("flavour", ms.FLAVOURS)
+@pytest.mark.parametrize("flavour", mf.FLAVOURS)
 def test_wpl_round_trip_is_exact_in_every_flavour(tmp_path: Path, flavour: str) -> None:
     items = ms.numbered(_mixed_items())
-    path = ms.write_wpl(tmp_path / "m.waypoints", items, home=DEFAULT_HOME, flavour=flavour)
-    back = ms.read_wpl(path, flavour=flavour)
+    path = mf.write_wpl(tmp_path / "m.waypoints", items, home=DEFAULT_HOME, flavour=flavour)
+    back = mf.read_wpl(path, flavour=flavour)
     assert back.items == items
     assert back.home == (None if flavour == "mavproxy" else DEFAULT_HOME)
 
 
 def test_wpl_text_is_what_ardupilot_tools_write(tmp_path: Path) -> None:
-    path = ms.write_wpl(tmp_path / "circle.waypoints", ms.circle_mission())
+    path = mf.write_wpl(tmp_path / "circle.waypoints", ms.circle_mission())
     assert path.read_text().split("\n") == [
         "QGC WPL 110",
         "0\t1\t0\t16\t0\t0\t0\t0\t47.3977420\t8.5455940\t488\t1",
@@ -136,7 +137,7 @@ def test_wpl_text_is_what_ardupilot_tools_write(tmp_path: Path) -> None:
 
 def _mavproxy_wire(wp: object) -> tuple[int, int]:
     """MAVProxy 1.8's MISSION_ITEM -> MISSION_ITEM_INT conversion (mission_item_protocol.py)."""
-    if ms.has_location(wp.command):
+    if mf.has_location(wp.command):
         return int(wp.x * 1.0e7), int(wp.y * 1.0e7)
     return int(wp.x), int(wp.y)
 
@@ -147,7 +148,7 @@ def _mavproxy_wire(wp: object) -> tuple[int, int]:
 ])
 def test_other_tools_send_the_same_wire_values_from_a_flavoured_file(tmp_path: Path, flavour: str, to_wire) -> None:
     items = ms.numbered(_mixed_items())
-    path = ms.write_wpl(tmp_path / "m.txt", items, flavour=flavour)
+    path = mf.write_wpl(tmp_path / "m.txt", items, flavour=flavour)
     loader = mavwp.MAVWPLoader()
     loader.load(str(path))  # pymavlink's loader, which MAVProxy's `wp load` uses
     wps = [loader.wp(i) for i in range(loader.count())]
@@ -165,9 +166,9 @@ def test_one_global_file_gives_mavproxy_and_qgc_the_same_paper_items(tmp_path: P
     scales their x/y as QGroundControl does: one global-frame file serves both (MAVProxy exactly,
     QGroundControl, which rounds the half unit the file adds for MAVProxy's truncation, to 1e-7 deg)."""
     assert ms.OCTO_STEP == mavlink.MAV_CMD_WAYPOINT_USER_1 and ms.OCTO_CIRCLE == mavlink.MAV_CMD_WAYPOINT_USER_2
-    assert ms.has_location(ms.OCTO_STEP) and ms.has_location(ms.OCTO_CIRCLE)
+    assert mf.has_location(ms.OCTO_STEP) and mf.has_location(ms.OCTO_CIRCLE)
     items = ms.numbered(ms.step_mission(frame="global") + ms.circle_mission(frame="global"))
-    path = ms.write_wpl(tmp_path / "m.txt", items, flavour="mavproxy")
+    path = mf.write_wpl(tmp_path / "m.txt", items, flavour="mavproxy")
     loader = mavwp.MAVWPLoader()
     loader.load(str(path))
     wps = [loader.wp(i) for i in range(loader.count())]
@@ -187,39 +188,39 @@ def test_wpl_saved_by_mavproxy_reads_with_home_at_seq_0(tmp_path: Path) -> None:
         loader.add(mavlink.MAVLink_mission_item_message(1, 1, seq, frame, cmd, int(seq == 0), 1,
                                                         0, 0, 0, 0, x, y, z, 0))
     loader.save(str(tmp_path / "saved.txt"))
-    mf = ms.read_wpl(tmp_path / "saved.txt", flavour="mavproxy")
-    assert mf.home == Home(47.397742, 8.545594, 488.0)
-    assert [(it.seq, it.frame, it.command) for it in mf.items] == [(0, 3, 22), (1, 3, 16), (2, 3, 21)]
-    assert (mf.items[1].x, mf.items[1].y, mf.items[1].z) == (473978400, 85457200, 10.0)
+    read = mf.read_wpl(tmp_path / "saved.txt", flavour="mavproxy")
+    assert read.home == Home(47.397742, 8.545594, 488.0)
+    assert [(it.seq, it.frame, it.command) for it in read.items] == [(0, 3, 22), (1, 3, 16), (2, 3, 21)]
+    assert (read.items[1].x, read.items[1].y, read.items[1].z) == (473978400, 85457200, 10.0)
 
 
 def test_wpl_written_by_mission_planner(tmp_path: Path) -> None:
     path = tmp_path / "mp.waypoints"
     path.write_bytes(MISSION_PLANNER_WPL.encode())
-    mf = ms.read_mission(path)
-    assert mf.home == Home(47.397742, 8.545594, 488.0)
-    assert [(it.command, it.frame, it.x, it.y, it.z) for it in mf.items] == [
+    read = mf.read_mission(path)
+    assert read.home == Home(47.397742, 8.545594, 488.0)
+    assert [(it.command, it.frame, it.x, it.y, it.z) for it in read.items] == [
         (22, 3, 0, 0, 10.0), (16, 3, 473978400, 85457200, 10.0), (21, 3, 473978400, 85457200, 0.0)]
-    assert mf.items[1].param1 == 2.0
-    assert ms.read_wpl(path, home_item="no").items[0].command == 16  # home kept as an item when asked
+    assert read.items[1].param1 == 2.0
+    assert mf.read_wpl(path, home_item="no").items[0].command == 16  # home kept as an item when asked
 
 
 def test_wpl_without_home_line_keeps_its_first_item(tmp_path: Path) -> None:
-    path = ms.write_wpl(tmp_path / "m.txt", ms.step_mission(), flavour="mavproxy")
-    mf = ms.read_wpl(path, flavour="mavproxy")
-    assert mf.home is None and mf.items[0].command == ms.OCTO_STEP
+    path = mf.write_wpl(tmp_path / "m.txt", ms.step_mission(), flavour="mavproxy")
+    read = mf.read_wpl(path, flavour="mavproxy")
+    assert read.home is None and read.items[0].command == ms.OCTO_STEP
 
 
 def test_qgc_plan_as_qgroundcontrol_writes_it(tmp_path: Path) -> None:
     path = tmp_path / "mission.plan"
     path.write_text(json.dumps(QGC_PLAN, indent=4))
-    mf = ms.read_mission(path)
-    assert mf.format == "plan" and mf.home == Home(47.3977419, 8.5455938, 488.1)
-    takeoff, wp, speed, land = mf.items
+    read = mf.read_mission(path)
+    assert read.format == "plan" and read.home == Home(47.3977419, 8.5455938, 488.1)
+    takeoff, wp, speed, land = read.items
     assert (takeoff.command, takeoff.frame, takeoff.x, takeoff.y, takeoff.z) == (22, 3, 473977419, 85455938, 10.0)
     assert math.isnan(takeoff.param4)  # null -> NaN: "unset", keep the current yaw
     assert (speed.command, speed.frame, speed.param1, speed.param2, speed.param3) == (178, 2, 1.0, 2.5, -1.0)
-    assert (land.command, land.z, [it.seq for it in mf.items]) == (21, 0.0, [0, 1, 2, 3])
+    assert (land.command, land.z, [it.seq for it in read.items]) == (21, 0.0, [0, 1, 2, 3])
 
 
 def _plan_with(tmp_path: Path, edit) -> Path:
@@ -249,23 +250,23 @@ def _plan_with(tmp_path: Path, edit) -> Path:
 ])
 def test_malformed_plan_files_name_the_item_or_key(tmp_path: Path, edit, message: str) -> None:
     path = _plan_with(tmp_path, edit)
-    with pytest.raises(ms.MissionFileError, match=message) as err:
-        ms.read_mission(path)
+    with pytest.raises(mf.MissionFileError, match=message) as err:
+        mf.read_mission(path)
     assert str(path) in str(err.value)
 
 
 def test_plan_nested_too_deeply_is_a_mission_file_error(tmp_path: Path) -> None:
     path = tmp_path / "deep.plan"
     path.write_text('{"fileType": "Plan", "mission": ' + "[" * 100_000 + "]" * 100_000 + "}")
-    with pytest.raises(ms.MissionFileError, match=r"deep\.plan: JSON nested too deeply"):
-        ms.read_mission(path)
+    with pytest.raises(mf.MissionFileError, match=r"deep\.plan: JSON nested too deeply"):
+        mf.read_mission(path)
 
 
 def test_plan_that_is_not_json_names_the_line(tmp_path: Path) -> None:
     path = tmp_path / "broken.plan"
     path.write_text('{\n  "fileType": "Plan",\n  "mission": {,}\n}\n')
-    with pytest.raises(ms.MissionFileError, match=r"broken\.plan:3: not valid JSON"):
-        ms.read_mission(path)
+    with pytest.raises(mf.MissionFileError, match=r"broken\.plan:3: not valid JSON"):
+        mf.read_mission(path)
 
 
 GOOD_LINE = "1\t0\t3\t16\t0\t0\t0\t0\t47.39\t8.54\t10\t1"
@@ -286,25 +287,25 @@ GOOD_LINE = "1\t0\t3\t16\t0\t0\t0\t0\t47.39\t8.54\t10\t1"
 def test_malformed_wpl_files_name_the_line(tmp_path: Path, text: str, message: str) -> None:
     path = tmp_path / "bad.txt"
     path.write_text(text)
-    with pytest.raises(ms.MissionFileError, match=message) as err:
-        ms.read_mission(path)
+    with pytest.raises(mf.MissionFileError, match=message) as err:
+        mf.read_mission(path)
     assert str(err.value).startswith(str(path))
 
 
 def test_missing_file_is_a_mission_file_error(tmp_path: Path) -> None:
-    with pytest.raises(ms.MissionFileError, match="cannot read"):
-        ms.read_mission(tmp_path / "nope.plan")
+    with pytest.raises(mf.MissionFileError, match="cannot read"):
+        mf.read_mission(tmp_path / "nope.plan")
 
 
 def test_octo_gcs_mission_writes_the_file_and_refuses_bad_options(tmp_path: Path, capsys) -> None:
     out = tmp_path / "circle.waypoints"
     assert gcs_cli.main(["mission", "circle", "--radius", "0.5", "--turns", "2", "--yaw", "10", "--out", str(out)]) == 0
-    circle = ms.read_wpl(out).items[0]
+    circle = mf.read_wpl(out).items[0]
     assert (circle.param1, circle.param3, circle.param4) == (0.5, 2.0, 10.0)
     assert "wrote 2 items" in capsys.readouterr().out
     assert gcs_cli.main(["mission", "step", "--yaw-deg", "30", "--hold", "3", "--frame", "global",
                          "--out", str(out)]) == 0
-    step = ms.read_wpl(out).items[0]
+    step = mf.read_wpl(out).items[0]
     assert (step.frame, step.param1, step.param4) == (3, 3.0, 30.0)
     with pytest.raises(SystemExit):
         gcs_cli.main(["mission", "circle", "--radius", "-1", "--out", str(out)])

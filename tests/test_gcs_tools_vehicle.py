@@ -15,10 +15,12 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs_tools import connection, fly_command, gcs_cli, ground_verbs
+from gcs_tools import mission_files as mf
 from gcs_tools import missions as ms
 from gcs_tools import transfers as tr
 from gcs_tools import vehicle as vh
 from gcs_tools.telemetry_schema import px4_mode
+from octo_core.geodesy import DEFAULT_HOME
 from octo_core.protocol import ARM_FORCE_MAGIC
 from processes import free_port
 
@@ -548,13 +550,13 @@ def _cli(port: int, *argv: str) -> int:
 def test_octo_gcs_upload_download_clear(fake_for_cli, tmp_path, capsys) -> None:
     port, start = fake_for_cli
     fake = start()
-    path = ms.write_wpl(tmp_path / "step.waypoints", ms.step_mission())
+    path = mf.write_wpl(tmp_path / "step.waypoints", ms.step_mission())
     assert _cli(port, "upload", str(path)) == 0
     assert fake.mission == ms.step_mission()
     out = tmp_path / "down.waypoints"
     assert _cli(port, "download", "--out", str(out)) == 0
-    downloaded = ms.read_wpl(out)
-    assert downloaded.items == ms.step_mission() and downloaded.home == ms.DEFAULT_HOME
+    downloaded = mf.read_wpl(out)
+    assert downloaded.items == ms.step_mission() and downloaded.home == DEFAULT_HOME
     assert "OCTO_STEP" in capsys.readouterr().out
     assert _cli(port, "clear") == 0 and fake.mission == []
     bad = tmp_path / "bad.txt"
@@ -623,7 +625,7 @@ def test_octo_gcs_fly_refuses_arming_with_the_reason(fake_for_cli, capsys) -> No
 
 
 def test_octo_gcs_fly_refuses_mission_options_with_a_file(tmp_path, capsys) -> None:
-    path = ms.write_wpl(tmp_path / "m.txt", ms.step_mission())
+    path = mf.write_wpl(tmp_path / "m.txt", ms.step_mission())
     assert gcs_cli.main(["fly", str(path), "--radius", "1"]) == 2
     assert "--radius applies to the step and circle missions" in capsys.readouterr().err
     assert gcs_cli.main(["fly", "step", "--radius", "1"]) == 2
@@ -658,7 +660,7 @@ def test_octo_gcs_fly_global_frame_uses_the_vehicles_home(fake_for_cli) -> None:
 def test_octo_gcs_fly_lands_a_mission_that_ends_in_the_air(fake_for_cli, tmp_path, capsys) -> None:
     port, start = fake_for_cli
     fake = start()
-    path = ms.write_wpl(tmp_path / "hover.waypoints", waypoints(2))
+    path = mf.write_wpl(tmp_path / "hover.waypoints", waypoints(2))
     real_fly = fake._fly
 
     def fly_and_stay_up(now: float) -> None:  # the fake lands by itself only when told to
