@@ -3,9 +3,12 @@ commands, the protocol state machines on their own, and `octo-gcs upload|downloa
 from __future__ import annotations
 
 import math
+import os
 import random
 import select
 import socket
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -467,6 +470,29 @@ def test_with_instance_adds_to_the_port() -> None:
             connection.with_instance(connect, instance)
     with pytest.raises(connection.LinkError, match="outside 0-65535"):
         connection.open_mavlink("udpin:127.0.0.1:99999")  # it raised OverflowError from bind()
+
+
+IMPORT_AND_OPEN = """
+import os, socket, sys
+import gcs_tools.gcs_cli
+print("MAVLINK20" in os.environ, "MAVLINK_DIALECT" in os.environ, "pymavlink.mavutil" in sys.modules)
+from gcs_tools.connection import open_mavlink
+from pymavlink.dialects.v20 import common as mavlink
+probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+probe.bind(("127.0.0.1", 0))
+conn = open_mavlink(f"udpout:127.0.0.1:{probe.getsockname()[1]}")
+conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE)
+print(hex(probe.recv(300)[0]), "MAVLINK20" in os.environ)
+"""
+
+
+def test_importing_the_client_changes_nothing_and_its_link_speaks_mavlink_2() -> None:
+    """No os.environ switch and no pymavlink dialect chosen at import; the opened link frames
+    MAVLink 2 (magic 0xfd) all the same, in a fresh interpreter without MAVLINK20."""
+    env = {k: v for k, v in os.environ.items() if k not in ("MAVLINK20", "MAVLINK_DIALECT")}
+    out = subprocess.run([sys.executable, "-c", IMPORT_AND_OPEN], env=env, capture_output=True, text=True,
+                         timeout=60, check=True).stdout.split("\n")
+    assert out[:2] == ["False False False", "0xfd False"], out
 
 
 # --- the state machines without sockets ---------------------------------------------------
