@@ -3,8 +3,8 @@
 It connects to a simulator as PX4 does (`--sim tcp:127.0.0.1:4560`: TCP client, retrying
 until the simulator is up, HEARTBEAT first; UDP and serial too), turns what it receives
 into the controller's NED state about home (autopilot.sim_link), runs the ABSMC at a fixed
-rate (default 500 Hz) in lockstep or real time (autopilot.sim_link_loop) and answers with
-HIL_ACTUATOR_CONTROLS. Ground stations fly it over the GCS link (autopilot.gcs,
+rate (default 500 Hz; autopilot.flight_loop) in lockstep or real time (autopilot.sim_link_loop)
+and answers with HIL_ACTUATOR_CONTROLS. Ground stations fly it over the GCS link (autopilot.gcs,
 docs/GCS_LINK.md): UDP 18570 → 14550 and 14580 → 14540 as PX4 SITL, `--instance N` adds N
 to every port and makes the system id 1 + N, `--gcs` replaces the endpoints. `--demo
 step|circle` instead arms the vehicle and flies the paper's case from its first state on,
@@ -22,11 +22,12 @@ from pathlib import Path
 from autopilot.control.absmc import AbsmcController
 from autopilot.control.gains import PRESETS
 from autopilot.control.references import paper_case
+from autopilot.flight_loop import FlightLoop, warm_up
 from autopilot.gcs.link import MAX_INSTANCE, EndpointConfig, GcsLink, default_endpoints
 from autopilot.gcs.link import parse_endpoint as parse_gcs_endpoint
 from autopilot.gcs.telemetry import loop_timing
 from autopilot.sim_link import StateDecoder
-from autopilot.sim_link_loop import FlightLoop, LinkRunner, LockstepRunner, RealtimeRunner, warm_up
+from autopilot.sim_link_loop import LinkRunner, LockstepRunner, RealtimeRunner
 from autopilot.vehicle.commander import Commander
 from octo_core.airframe import AirframeError, load_airframe
 from octo_core.geodesy import DEFAULT_HOME, LocalTangentPlane, parse_home

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from octo_core.frames import body_to_ned
 from octo_core.geodesy import LocalTangentPlane
 from octo_core.sim_link_messages import (
     FLAG_LOCKSTEP,
@@ -47,15 +48,6 @@ MAX_QUATERNION_NORM_ERROR = 0.01
 
 _VELOCITY_NED_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_FRD)
 _POSE_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED,)
-
-
-def body_to_ned(q: Sequence[float], v: Sequence[float]) -> tuple[float, float, float]:
-    """Rotate a body FRD vector into NED: R(q) v for a unit quaternion [w, x, y, z]."""
-    w, x, y, z = q
-    vx, vy, vz = v
-    return ((1 - 2 * (y * y + z * z)) * vx + 2 * (x * y - w * z) * vy + 2 * (x * z + w * y) * vz,
-            2 * (x * y + w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z - w * x) * vz,
-            2 * (x * z - w * y) * vx + 2 * (y * z + w * x) * vy + (1 - 2 * (x * x + y * y)) * vz)
 
 
 @dataclass

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from octo_core.state import euler_from_quaternions
+
 TIMESERIES_COLUMNS: tuple[str, ...] = (
     "t", "x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q", "r",
     "x_ref", "y_ref", "z_ref", "yaw_ref",
@@ -21,7 +23,7 @@ TIMESERIES_COLUMNS: tuple[str, ...] = (
     *(f"w{i}" for i in range(1, 9)),
 )
 
-# Extra columns the in-process runner appends after TIMESERIES_COLUMNS.
+# Extra columns every flight's file appends after TIMESERIES_COLUMNS (`flight_columns`).
 EXTRA_COLUMNS: tuple[str, ...] = (
     "roll_ref", "pitch_ref",
     *(f"u{i}" for i in range(1, 9)),
@@ -32,6 +34,50 @@ EXTRA_COLUMNS: tuple[str, ...] = (
 )
 
 FLOAT_FORMAT = "%.12g"
+AXES = ("x", "y", "roll", "pitch", "z", "yaw")  # the controller's channels, in its output's order
+
+
+def flight_columns(t: np.ndarray, state: np.ndarray, ref: np.ndarray, out: np.ndarray,
+                   layout: Mapping[str, slice], rotor_speeds: np.ndarray, landed: np.ndarray,
+                   status: np.ndarray) -> dict[str, np.ndarray]:
+    """TIMESERIES_COLUMNS then EXTRA_COLUMNS of a flight, from its per-tick arrays (n rows each).
+
+    `state` is [pos3, vel3, quat4, rates3] (the Euler angles are derived here), `ref` the
+    12-vector reference (position at 0-2, yaw at 9), `out` the controller's output vector
+    cut by `layout` (AbsmcController.layout: thrusts, motor, att_ref, sliding, gammas,
+    wrench), `rotor_speeds` one column per rotor. The in-process runner and the autopilot's
+    recorder both build their files here, so the two cannot differ in layout.
+    """
+    n = rotor_speeds.shape[1]
+    euler = euler_from_quaternions(state[:, 6:10]) if len(t) else np.empty((0, 3))
+    cols: dict[str, np.ndarray] = {"t": t}
+    for j, name in enumerate(("x", "y", "z", "vx", "vy", "vz")):
+        cols[name] = state[:, j]
+    for j, name in enumerate(("roll", "pitch", "yaw")):
+        cols[name] = euler[:, j]
+    for j, name in enumerate(("p", "q", "r")):
+        cols[name] = state[:, 10 + j]
+    for j, name in enumerate(("x_ref", "y_ref", "z_ref")):
+        cols[name] = ref[:, j]
+    cols["yaw_ref"] = ref[:, 9]
+    thrusts, motors = out[:, layout["thrusts"]], out[:, layout["motor"]]
+    for k in range(n):
+        cols[f"T{k + 1}"] = thrusts[:, k]
+    for k in range(n):
+        cols[f"w{k + 1}"] = rotor_speeds[:, k]
+    att = out[:, layout["att_ref"]]
+    cols["roll_ref"], cols["pitch_ref"] = att[:, 0], att[:, 1]
+    for k in range(n):
+        cols[f"u{k + 1}"] = motors[:, k]
+    for j, axis in enumerate(AXES):
+        cols[f"s_{axis}"] = out[:, layout["sliding"]][:, j]
+    for j, axis in enumerate(AXES):
+        cols[f"gamma_{axis}"] = out[:, layout["gammas"]][:, j]
+    for j, name in enumerate(("T_cmd", "tau_roll", "tau_pitch", "tau_yaw")):
+        cols[name] = out[:, layout["wrench"]][:, j]
+    cols["landed"] = landed
+    cols["status"] = status
+    return cols
 
 
 class TimeseriesError(ValueError):

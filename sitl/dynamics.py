@@ -21,6 +21,7 @@ import math
 
 import numpy as np
 
+from octo_core.frames import rotation_matrix
 from octo_core.jit import kernel
 
 STATE_POS = 0
@@ -67,23 +68,6 @@ def speed_command(u: np.ndarray, p: np.ndarray) -> np.ndarray:
         else:
             out[i] = wmin + ui * (wmax - wmin)
     return out
-
-
-@kernel
-def rotation_matrix(q: np.ndarray) -> np.ndarray:
-    """Body→NED rotation R_t (eq. 11) from a unit quaternion [w, x, y, z]."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    r = np.empty((3, 3))
-    r[0, 0] = 1 - 2 * (y * y + z * z)
-    r[0, 1] = 2 * (x * y - w * z)
-    r[0, 2] = 2 * (x * z + w * y)
-    r[1, 0] = 2 * (x * y + w * z)
-    r[1, 1] = 1 - 2 * (x * x + z * z)
-    r[1, 2] = 2 * (y * z - w * x)
-    r[2, 0] = 2 * (x * z - w * y)
-    r[2, 1] = 2 * (y * z + w * x)
-    r[2, 2] = 1 - 2 * (x * x + y * y)
-    return r
 
 
 @kernel

@@ -24,12 +24,12 @@ Message in: HIL_ACTUATOR_CONTROLS (93), decoded by ActuatorDecoder.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from octo_core.frames import ned_to_body
 from octo_core.geodesy import LocalTangentPlane
 from octo_core.sim_link_messages import (
     FLAG_LOCKSTEP,
@@ -76,15 +76,6 @@ def hil_state_quaternion(truth: VehicleState, time_usec: int,
 
 
 _UNKNOWN_COVARIANCE = [math.nan] + [0.0] * 20
-
-
-def ned_to_body(q: Sequence[float], v: Sequence[float]) -> tuple[float, float, float]:
-    """Rotate an NED vector into body FRD: R(q)ᵀ v for a unit quaternion [w, x, y, z]."""
-    w, x, y, z = q
-    vx, vy, vz = v
-    return ((1 - 2 * (y * y + z * z)) * vx + 2 * (x * y + w * z) * vy + 2 * (x * z - w * y) * vz,
-            2 * (x * y - w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z + w * x) * vz,
-            2 * (x * z + w * y) * vx + 2 * (y * z - w * x) * vy + (1 - 2 * (x * x + y * y)) * vz)
 
 
 def odometry(packed: np.ndarray, time_usec: int, reset_counter: int = 0) -> mavlink.MAVLink_odometry_message:

@@ -12,6 +12,9 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from octo_core.protocol import HEARTBEAT_PERIOD_S
+from sitl.sensors import ESC_RATE_HZ, GPS_RATE_HZ
+
 MAVLINK2_OVERHEAD = 12
 PAYLOAD = {
     "HEARTBEAT": mavlink.MAVLink_heartbeat_message.unpacker.size,
@@ -23,8 +26,7 @@ PAYLOAD = {
     "HIL_ACTUATOR_CONTROLS": mavlink.MAVLink_hil_actuator_controls_message.unpacker.size,
 }
 FIT_UTILISATION = 0.8  # leave 20 % of the line for bursts, retries and jitter
-GPS_RATE_HZ = 10.0
-ESC_RATE_HZ = 50.0  # two ESC_STATUS messages (rotors 1-4, 5-8) per ESC update
+HEARTBEAT_HZ = 1.0 / HEARTBEAT_PERIOD_S
 
 
 def frame_bytes(name: str) -> int:
@@ -75,8 +77,9 @@ def simulator_link(baud: int, sensor_rate_hz: float, control_rate_hz: float,
     period (real time), whichever is more.
     """
     down = [(m, sensor_rate_hz) for m in state_messages]
-    down += [("HIL_GPS", gps_rate_hz), ("ESC_STATUS", 2 * esc_rate_hz), ("HEARTBEAT", 1.0)]
-    up = [("HIL_ACTUATOR_CONTROLS", max(sensor_rate_hz, control_rate_hz)), ("HEARTBEAT", 1.0)]
+    # ESC_STATUS: two messages per ESC update (rotors 1-4, 5-8)
+    down += [("HIL_GPS", gps_rate_hz), ("ESC_STATUS", 2 * esc_rate_hz), ("HEARTBEAT", HEARTBEAT_HZ)]
+    up = [("HIL_ACTUATOR_CONTROLS", max(sensor_rate_hz, control_rate_hz)), ("HEARTBEAT", HEARTBEAT_HZ)]
     return Budget(baud, (Direction("plant -> autopilot", tuple((m, r) for m, r in down if r > 0)),
                          Direction("autopilot -> plant", tuple((m, r) for m, r in up if r > 0))))
 
@@ -86,9 +89,9 @@ def max_fitting_rate(baud: int, state_messages: tuple[str, ...] = ("ODOMETRY",),
     """Largest sensor (= control) rate in Hz whose budget fits the line, 0 if none does."""
     line = baud / 10.0 * FIT_UTILISATION
     fixed_down = frame_bytes("HIL_GPS") * gps_rate_hz + frame_bytes("ESC_STATUS") * 2 * esc_rate_hz \
-        + frame_bytes("HEARTBEAT")
+        + frame_bytes("HEARTBEAT") * HEARTBEAT_HZ
     per_hz_down = sum(frame_bytes(m) for m in state_messages)
     per_hz_up = frame_bytes("HIL_ACTUATOR_CONTROLS")
     rate_down = (line - fixed_down) / per_hz_down
-    rate_up = (line - frame_bytes("HEARTBEAT")) / per_hz_up
+    rate_up = (line - frame_bytes("HEARTBEAT") * HEARTBEAT_HZ) / per_hz_up
     return max(0.0, min(rate_down, rate_up))

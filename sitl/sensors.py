@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from octo_core.frames import rotation_matrix
 from octo_core.geodesy import LocalTangentPlane
 from octo_core.state import VehicleState
 
@@ -31,6 +32,11 @@ KELVIN = 273.15
 MAG_RATE_HZ = 100.0
 BARO_RATE_HZ = 50.0
 GPS_RATE_HZ = 10.0
+# ESC telemetry (ESC_STATUS, two messages per update for eight rotors): the spec recommends
+# ~10 Hz; 50 Hz resolves the motor transients of the realistic profile (tau = 20 ms) and
+# keeps two of every 10 exchanges' messages off the lockstep hot path. SET_MESSAGE_INTERVAL
+# can ask for every step.
+ESC_RATE_HZ = 50.0
 # A good open-sky fix (the satellite geometry, not the noise, sets the dilution of precision).
 GPS_HDOP = 0.8
 GPS_VDOP = 1.2
@@ -50,16 +56,6 @@ def isa_altitude_m(pressure_hpa: float) -> float:
 def isa_temperature_c(alt_amsl_m: float) -> float:
     """ISA temperature (°C) at an altitude AMSL (m)."""
     return ISA_T0_K - ISA_LAPSE_K_PER_M * alt_amsl_m - KELVIN
-
-
-def rotation_body_to_ned(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix body(FRD) -> NED of a quaternion [w, x, y, z] (normalised here)."""
-    w, x, y, z = np.asarray(q, dtype=float) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
 
 
 @dataclass(frozen=True)
@@ -133,7 +129,8 @@ class SensorModel:
     def imu(self, truth: VehicleState) -> ImuReading:
         """Accelerometer, gyro, magnetometer and barometer readings."""
         n = self.noise
-        r_bn = rotation_body_to_ned(truth.quaternion)
+        q = np.asarray(truth.quaternion, dtype=float)
+        r_bn = rotation_matrix(q / np.linalg.norm(q))
         alt = self.ltp.home.alt_m - float(truth.position_ned[2])
         pressure = isa_pressure_hpa(alt) + float(self._gauss(n.baro_hpa))
         return ImuReading(

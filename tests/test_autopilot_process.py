@@ -12,14 +12,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.control.absmc import AbsmcController
 from autopilot.control.references import StepReference
-from autopilot.sim_link_loop import (
-    FAILSAFE_HOLD_S,
-    MAX_DT_FACTOR,
-    DeadlineScheduler,
-    FlightLoop,
-    ReferenceTable,
-    hover_command,
-)
+from autopilot.flight_loop import FAILSAFE_HOLD_S, MAX_DT_FACTOR, FlightLoop, ReferenceTable, hover_command
+from autopilot.sim_link_loop import DeadlineScheduler
 from octo_core.airframe import load_airframe
 from octo_core.loop_stats import LoopStats
 from octo_core.sim_link_messages import MSG_ID_HIL_SENSOR, MSG_ID_HIL_STATE_QUATERNION

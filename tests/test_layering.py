@@ -19,7 +19,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PROJECT = ("octo_core", "sitl", "autopilot", "gcs_tools")
-RUNNERS = ("autopilot.main", "autopilot.sim_link", "autopilot.sim_link_loop")
+RUNNERS = ("autopilot.main", "autopilot.sim_link", "autopilot.flight_loop", "autopilot.sim_link_loop")
 
 
 def imported_modules(path: Path, root: Path = ROOT) -> set[str]:

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from autopilot.control.absmc import AbsmcController
+from autopilot.flight_loop import FlightLoop
 from autopilot.gcs.link import EndpointConfig, GcsLink
 from autopilot.gcs.telemetry import loop_timing
-from autopilot.sim_link_loop import FlightLoop
 from autopilot.vehicle.commander import Commander
 from octo_core.airframe import load_airframe
 from octo_core.geodesy import DEFAULT_HOME, LocalTangentPlane

@@ -17,7 +17,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.control.absmc import AbsmcController
-from autopilot.sim_link_loop import FlightLoop, RealtimeRunner
+from autopilot.flight_loop import FlightLoop
+from autopilot.sim_link_loop import RealtimeRunner
 from gcs_tools.orchestrator import sim_cli
 from gcs_tools.orchestrator.sim_hil import BudgetRefused, HilConfig, choose_sensor_rate, run_hil
 from octo_core.airframe import load_airframe

@@ -15,7 +15,8 @@ import numpy as np
 from autopilot.control.absmc import AbsmcController
 from autopilot.control.references import Trajectory, paper_case, sample_trajectory
 from octo_core.airframe import Airframe, load_airframe
-from octo_core.state import euler_from_quaternions
+from octo_core.rates import steps_per_period
+from octo_core.timeseries import flight_columns
 from sitl.plant import Plant
 
 CASES = ("step", "circle")
@@ -43,12 +44,7 @@ class RunConfig:
 
     def physics_steps_per_control(self) -> int:
         """Physics steps per control period; the two rates must divide evenly."""
-        ratio = self.plant_rate_hz / self.control_rate_hz
-        n = int(round(ratio))
-        if n < 1 or abs(ratio - n) > 1e-9:
-            raise ValueError(f"plant rate {self.plant_rate_hz} Hz must be a whole multiple of "
-                             f"the control rate {self.control_rate_hz} Hz")
-        return n
+        return steps_per_period(self.plant_rate_hz, self.control_rate_hz, "plant rate", "control rate")
 
 
 @dataclass
@@ -120,34 +116,5 @@ def run_in_process(cfg: RunConfig, progress: Callable[[float, float], None] | No
     if progress is not None:
         progress(duration, duration)
 
-    euler = euler_from_quaternions(x_log[:, 6:10])
-    cols: dict[str, np.ndarray] = {"t": t_log}
-    for j, name in enumerate(("x", "y", "z", "vx", "vy", "vz")):
-        cols[name] = x_log[:, j]
-    for j, name in enumerate(("roll", "pitch", "yaw")):
-        cols[name] = euler[:, j]
-    for j, name in enumerate(("p", "q", "r")):
-        cols[name] = x_log[:, 10 + j]
-    for j, name in enumerate(("x_ref", "y_ref", "z_ref")):
-        cols[name] = ref_log[:, j]
-    cols["yaw_ref"] = ref_log[:, 9]
-    thr = out_log[:, L["thrusts"]]
-    mot = out_log[:, L["motor"]]
-    for i in range(n):
-        cols[f"T{i + 1}"] = thr[:, i]
-    for i in range(n):
-        cols[f"w{i + 1}"] = w_log[:, i]
-    cols["roll_ref"] = out_log[:, L["att_ref"]][:, 0]
-    cols["pitch_ref"] = out_log[:, L["att_ref"]][:, 1]
-    for i in range(n):
-        cols[f"u{i + 1}"] = mot[:, i]
-    for j, ch in enumerate(("x", "y", "roll", "pitch", "z", "yaw")):
-        cols[f"s_{ch}"] = out_log[:, L["sliding"]][:, j]
-    for j, ch in enumerate(("x", "y", "roll", "pitch", "z", "yaw")):
-        cols[f"gamma_{ch}"] = out_log[:, L["gammas"]][:, j]
-    wr = out_log[:, L["wrench"]]
-    for j, name in enumerate(("T_cmd", "tau_roll", "tau_pitch", "tau_yaw")):
-        cols[name] = wr[:, j]
-    cols["landed"] = landed_log
-    cols["status"] = status_log
+    cols = flight_columns(t_log, x_log, ref_log, out_log, L, w_log, landed_log, status_log)
     return RunResult(config=cfg, columns=cols, sim_seconds=duration, wall_seconds=wall, airframe=airframe)

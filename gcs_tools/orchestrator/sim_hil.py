@@ -40,7 +40,8 @@ import numpy as np
 
 from autopilot.sim_link_loop import STALE_AFTER_S
 from gcs_tools.orchestrator.launcher import ChildSpec, Stack
-from sitl.link_budget import ESC_RATE_HZ, FIT_UTILISATION, GPS_RATE_HZ, Budget, simulator_link
+from sitl.link_budget import FIT_UTILISATION, Budget, simulator_link
+from sitl.sensors import ESC_RATE_HZ, GPS_RATE_HZ
 from sitl.serial_line import LineModel, SerialLineEmulator
 
 PHYSICS_RATE_HZ = 1000.0
