@@ -2,7 +2,7 @@
 
 Frame sizes are MAVLink 2 worst case (10-byte header + full payload + 2-byte CRC, no
 trailing-zero truncation, unsigned). A line carries baud / 10 bytes per second (8N1). The
-streams are the simulator link's own (see `sitl/server.py`): in lockstep and in real time
+streams are the simulator link's own (docs/SITL.md): in lockstep and in real time
 the plant sends one state message per sensor step and the autopilot answers each (real
 time: one HIL_ACTUATOR_CONTROLS per control period).
 """

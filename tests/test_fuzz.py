@@ -31,7 +31,8 @@ from octo_core.geodesy import DEFAULT_HOME, LocalTangentPlane
 from octo_core.sim_link_messages import MAVLink_esc_status_message, register_esc_status
 from octo_core.transport import LinkCounters
 from sitl.plant import Plant
-from sitl.server import ServerOptions, SessionConfig, SimulatorServer, SimulatorSession
+from sitl.server_loop import ServerOptions, SimulatorServer
+from sitl.session import SessionConfig, SimulatorSession
 
 M = mavlink
 GCS = Peer("ep0", 255, 190)

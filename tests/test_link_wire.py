@@ -9,6 +9,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.sim_link import StateDecoder, actuator_controls
+from octo_core.frames import rotation_matrix
 from octo_core.geodesy import LocalTangentPlane
 from octo_core.sim_link_messages import (
     FLAG_LOCKSTEP,
@@ -24,7 +25,6 @@ from octo_core.state import VehicleState, quaternion_from_euler
 from octo_core.transport import ByteLink, MavlinkPort
 from sitl import hil_messages as hil
 from sitl.hil_messages import ActuatorDecoder
-from sitl.sensors import rotation_body_to_ned
 
 LTP = LocalTangentPlane()
 
@@ -88,7 +88,7 @@ def test_odometry_twist_is_in_the_body_frame():
     s = flying_state()
     [msg] = wire(hil.odometry(packed(s), 0))
     assert (msg.frame_id, msg.child_frame_id) == (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD)
-    v_body = rotation_body_to_ned(s.quaternion).T @ s.velocity_ned
+    v_body = rotation_matrix(s.quaternion).T @ s.velocity_ned
     np.testing.assert_allclose([msg.vx, msg.vy, msg.vz], v_body, rtol=1e-6)
     assert math.isnan(msg.pose_covariance[0]) and math.isnan(msg.velocity_covariance[0])  # unknown, per spec
 

@@ -25,10 +25,11 @@ from octo_core.airframe import load_airframe
 from octo_core.geodesy import DEFAULT_HOME, LocalTangentPlane
 from octo_core.sim_link_messages import MSG_ID_ESC_STATUS, MSG_ID_HIL_GPS
 from octo_core.transport import LinkCounters
-from sitl import server
+from sitl import server, server_loop
 from sitl.link_budget import simulator_link
 from sitl.plant import Plant
 from sitl.serial_line import FrameSplitter, LineModel, SerialLineEmulator
+from sitl.session import SessionConfig, SimulatorSession
 
 AIRFRAME = load_airframe()
 
@@ -64,7 +65,7 @@ def test_57600_refuses_the_default_rates_and_says_which_fit(tmp_path: Path, caps
             ["--realtime", "--sensor-rate", str(args.sensor_rate), "--esc-rate", str(args.esc_rate),
              "--gps-rate", str(args.gps_rate)])
         opts = server.options_from_args(sitl_args)
-        session = server.SessionConfig(1000.0, opts.sensor_rate_hz, lockstep=False)
+        session = SessionConfig(1000.0, opts.sensor_rate_hz, lockstep=False)
         assert session.steps_per_exchange() >= 1 and session.exchange_usec() > 0
     assert any("--esc-rate 10" in line for line in msg.splitlines() if line.strip().startswith("on real devices"))
 
@@ -138,15 +139,15 @@ class _ClockPort:
         return []
 
 
-def _realtime_server(monkeypatch, max_lag_ms: float, stall_s: float) -> server.SimulatorServer:
+def _realtime_server(monkeypatch, max_lag_ms: float, stall_s: float) -> server_loop.SimulatorServer:
     ref: list = []
     port = _ClockPort(ref, stall_at_s=0.2, stall_s=stall_s, stop_at_s=0.5)
-    monkeypatch.setattr(server, "time", types.SimpleNamespace(monotonic=port.monotonic))
-    config = server.SessionConfig(1000.0, 250.0, lockstep=False)
-    session = server.SimulatorSession(Plant(AIRFRAME), AIRFRAME, LocalTangentPlane(DEFAULT_HOME), config=config)
+    monkeypatch.setattr(server_loop, "time", types.SimpleNamespace(monotonic=port.monotonic))
+    config = SessionConfig(1000.0, 250.0, lockstep=False)
+    session = SimulatorSession(Plant(AIRFRAME), AIRFRAME, LocalTangentPlane(DEFAULT_HOME), config=config)
     session.streaming = True
-    opts = server.ServerOptions(listen=None, realtime=True, max_lag_s=max_lag_ms * 1e-3, status_interval_s=1e9)
-    srv = server.SimulatorServer(session, port, opts, out=io.StringIO())
+    opts = server_loop.ServerOptions(listen=None, realtime=True, max_lag_s=max_lag_ms * 1e-3, status_interval_s=1e9)
+    srv = server_loop.SimulatorServer(session, port, opts, out=io.StringIO())
     ref.append(srv)
     srv._run_realtime()
     return srv
@@ -167,8 +168,8 @@ def test_realtime_plant_catches_up_short_gaps_and_slips_long_ones(monkeypatch) -
 def test_sitl_esc_and_gps_rates_are_options() -> None:
     args = server.build_parser().parse_args(["--sensor-rate", "250", "--esc-rate", "0", "--gps-rate", "5"])
     opts = server.options_from_args(args)
-    config = server.SessionConfig(1000.0, 250.0, gps_rate_hz=opts.gps_rate_hz, esc_rate_hz=opts.esc_rate_hz)
-    session = server.SimulatorSession(Plant(AIRFRAME), AIRFRAME, LocalTangentPlane(DEFAULT_HOME), config=config)
+    config = SessionConfig(1000.0, 250.0, gps_rate_hz=opts.gps_rate_hz, esc_rate_hz=opts.esc_rate_hz)
+    session = SimulatorSession(Plant(AIRFRAME), AIRFRAME, LocalTangentPlane(DEFAULT_HOME), config=config)
     assert session.intervals[MSG_ID_ESC_STATUS] == 0 and session.intervals[MSG_ID_HIL_GPS] == 50
     with pytest.raises(ValueError, match="--gps-rate"):
         server.options_from_args(server.build_parser().parse_args(["--sensor-rate", "10", "--gps-rate", "20"]))

@@ -13,7 +13,7 @@ from octo_core.geodesy import LocalTangentPlane
 from octo_core.sim_link_messages import MSG_ID_ESC_STATUS, MSG_ID_HIL_STATE_QUATERNION, MSG_ID_ODOMETRY
 from octo_core.state import VehicleState
 from sitl.plant import Plant
-from sitl.server import SessionConfig, SimulatorSession
+from sitl.session import SessionConfig, SimulatorSession
 
 AIRFRAME = load_airframe()
 

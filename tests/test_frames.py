@@ -1,0 +1,58 @@
+"""octo_core.frames: one body->NED rotation, the same numbers compiled and interpreted."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from octo_core.frames import body_to_ned, ned_to_body, rotation_elements, rotation_matrix
+from octo_core.state import quaternion_from_euler
+
+
+def euler_rotation(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """R = Rz(yaw) Ry(pitch) Rx(roll), built from elementary rotations (independent of the quaternion)."""
+    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
+                              math.cos(yaw), math.sin(yaw))
+    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+def random_quaternions(n: int, seed: int = 7) -> np.ndarray:
+    q = np.random.default_rng(seed).normal(size=(n, 4))
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize("euler", [(0.0, 0.0, 0.0), (0.3, -0.2, 1.1), (-1.2, 0.7, -2.9), (0.0, 0.0, math.pi / 2)])
+def test_the_rotation_is_the_zyx_euler_rotation(euler: tuple[float, float, float]) -> None:
+    q = quaternion_from_euler(np.array(euler))
+    np.testing.assert_allclose(rotation_matrix(q), euler_rotation(*euler), atol=1e-12)
+
+
+def test_yaw_east_turns_body_forward_into_east() -> None:
+    q = quaternion_from_euler(np.array([0.0, 0.0, math.pi / 2]))
+    np.testing.assert_allclose(body_to_ned(q, (1.0, 0.0, 0.0)), (0.0, 1.0, 0.0), atol=1e-12)
+    np.testing.assert_allclose(ned_to_body(q, (0.0, 1.0, 0.0)), (1.0, 0.0, 0.0), atol=1e-12)
+
+
+def test_the_compiled_kernel_and_the_interpreted_helpers_give_the_same_bits() -> None:
+    """The plant's kernel (compiled) and the link's encoder/decoder (interpreted) share one formula
+    and must not differ by even a rounding: R v and R^T v from the matrix equal the helpers exactly."""
+    interpreted = getattr(rotation_elements, "py_func", rotation_elements)
+    for q in random_quaternions(200):
+        r = rotation_matrix(q)
+        assert r.tolist() == np.array(interpreted(*q)).reshape(3, 3).tolist()
+        v = (1.5, -0.25, 3.0)
+        rows = [r[i, 0] * v[0] + r[i, 1] * v[1] + r[i, 2] * v[2] for i in range(3)]
+        cols = [r[0, i] * v[0] + r[1, i] * v[1] + r[2, i] * v[2] for i in range(3)]
+        assert list(body_to_ned(list(q), v)) == rows
+        assert list(ned_to_body(list(q), v)) == cols
+
+
+def test_ned_to_body_inverts_body_to_ned() -> None:
+    for q in random_quaternions(50, seed=3):
+        v = np.array([0.4, -2.0, 1.25])
+        np.testing.assert_allclose(body_to_ned(q, ned_to_body(q, v)), v, atol=1e-12)
+        assert np.linalg.det(rotation_matrix(q)) == pytest.approx(1.0, abs=1e-12)
