@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.gcs.commands import FORCE_MAGIC, RULES
+from autopilot.gcs.commands import RULES
 from autopilot.gcs.link import EndpointConfig, GcsLink
 from autopilot.gcs.peer import Peer
 from autopilot.sim_link import StateDecoder
@@ -28,6 +28,7 @@ from autopilot.vehicle.mission import SUPPORTED_COMMANDS
 from gcs_inprocess import InProcessVehicle, circle_mission
 from octo_core.airframe import load_airframe
 from octo_core.geodesy import DEFAULT_HOME, LocalTangentPlane
+from octo_core.protocol import ARM_FORCE_MAGIC
 from octo_core.sim_link_messages import MAVLink_esc_status_message, register_esc_status
 from octo_core.transport import LinkCounters
 from sitl.plant import Plant
@@ -263,7 +264,7 @@ def test_garbage_never_disarms_an_armed_vehicle(p1: float) -> None:
     try:
         assert v.commander.arm() == M.MAV_RESULT_ACCEPTED
         before = _snapshot(v, link)
-        cases = [("p1", (p1, 0, 0, 0, 0, 0, 0)), ("p1 forced", (p1, FORCE_MAGIC, 0, 0, 0, 0, 0))]
+        cases = [("p1", (p1, 0, 0, 0, 0, 0, 0)), ("p1 forced", (p1, ARM_FORCE_MAGIC, 0, 0, 0, 0, 0))]
         cases += [(f"p{i + 2}", tuple(1.0 if j == 0 else (p1 if j == i + 1 else 0.0) for j in range(7)))
                   for i in range(6)]  # arm (a no-op) with garbage elsewhere
         for n, (what, params) in enumerate(cases):

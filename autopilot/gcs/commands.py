@@ -43,7 +43,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.gcs.peer import Peer
 from autopilot.gcs.telemetry import ON_REQUEST, STREAMABLE, StreamScheduler, Telemetry
-from autopilot.vehicle.commander import FORCE_MAGIC, Commander
+from autopilot.vehicle.commander import Commander
 from autopilot.vehicle.mission import (
     GLOBAL_AMSL_FRAMES,
     GLOBAL_FRAMES,
@@ -56,6 +56,7 @@ from autopilot.vehicle.mission import (
 )
 from autopilot.vehicle.modes import mode_from_custom, mode_from_do_set_mode
 from octo_core.mission_wire import INT32_MAX
+from octo_core.protocol import ARM_FORCE_MAGIC
 
 M = mavlink
 ACK_HISTORY = 256  # COMMAND_ACKs kept for logs and tests: a long session's memory stays flat
@@ -112,7 +113,7 @@ def real(lo: float, hi: float, nan: bool = False) -> Check:
 
 
 def one_of(*values: float, nan: bool = False) -> Check:
-    """Exactly one of `values` (ARM_DISARM's 1.0 / 0.0, force 21196); NaN only with `nan`."""
+    """Exactly one of `values` (ARM_DISARM's 1.0 / 0.0, force ARM_FORCE_MAGIC); NaN only with `nan`."""
     return lambda v: (nan and math.isnan(v)) or v in values
 
 
@@ -142,7 +143,7 @@ class Rule:
 
 
 RULES: dict[int, Rule] = {
-    M.MAV_CMD_COMPONENT_ARM_DISARM: Rule((one_of(0.0, 1.0), one_of(0.0, FORCE_MAGIC, nan=True), R, R), NONE, R),
+    M.MAV_CMD_COMPONENT_ARM_DISARM: Rule((one_of(0.0, 1.0), one_of(0.0, ARM_FORCE_MAGIC, nan=True), R, R), NONE, R),
     M.MAV_CMD_NAV_TAKEOFF: Rule((real(-90.0, 90.0, nan=True), R, R, yaw_ok), POSITION, ALTITUDE),  # p1 pitch
     M.MAV_CMD_NAV_LAND: Rule((ALTITUDE, integer(0, 2, nan=True), R, yaw_ok), POSITION, ALTITUDE),  # abort alt, mode
     M.MAV_CMD_NAV_RETURN_TO_LAUNCH: Rule((R, R, R, R), NONE, R),
@@ -274,7 +275,7 @@ class CommandHandler:
             c.statustext(M.MAV_SEVERITY_WARNING, f"{_name(k)} denied: {bad}")
             return M.MAV_RESULT_DENIED, []
         if k == M.MAV_CMD_COMPONENT_ARM_DISARM:  # p1 is exactly 1.0 or 0.0 here
-            force = p2 == FORCE_MAGIC
+            force = p2 == ARM_FORCE_MAGIC
             return (c.arm(force) if p1 == 1.0 else c.disarm(force)), []
         if k == M.MAV_CMD_NAV_TAKEOFF:
             return c.takeoff(self._altitude_above_home(cmd), p4), []

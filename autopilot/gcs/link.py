@@ -35,12 +35,12 @@ from autopilot.gcs.telemetry import CONTROL_STREAMS, StreamScheduler, Telemetry,
 from autopilot.vehicle.commander import Commander
 from autopilot.vehicle.feasibility import check_mission
 from autopilot.vehicle.modes import base_mode
+from octo_core.protocol import HEARTBEAT_PERIOD_S
 from octo_core.sim_link_messages import encode, new_codec
 from octo_core.transport import report_dropped
 
 GCS_BIND_PORT, GCS_REMOTE_PORT, GCS_RATE_HZ = 18570, 14550, 10.0
 API_BIND_PORT, API_REMOTE_PORT, API_RATE_HZ = 14580, 14540, 50.0
-HEARTBEAT_PERIOD_S = 1.0
 MAX_INSTANCE = 200  # --instance N: system id 1 + N, every port + N but the ground stations' 14550
 MAX_DATAGRAMS_PER_POLL = 64
 MAX_DATAGRAM = 1472  # bytes: one Ethernet MTU of UDP payload

@@ -31,8 +31,6 @@ ITEM_TIMEOUT_S = 0.25
 MAX_RETRIES = 5
 ACK_REPEAT_WINDOW_S = 3.0   # a repeated last item after completion gets the ACK again
 
-R = mavlink  # MAV_MISSION_RESULT values live in the dialect module
-
 
 def item_from_int(msg: mavlink.MAVLink_mission_item_int_message) -> MissionItem:
     """MISSION_ITEM_INT (73) → item (degE7 / m×1e4 → degrees / metres; INT32_MAX → NaN)."""
@@ -89,7 +87,7 @@ class MissionProtocol:
     def __init__(self, store: MissionStore, send: Send, *,
                  deny_change: Callable[[], str | None] = lambda: None,
                  check_mission: Callable[[Sequence[MissionItem]], Verdict] = lambda items: Verdict(
-                     R.MAV_MISSION_ACCEPTED),
+                     mavlink.MAV_MISSION_ACCEPTED),
                  set_current: Callable[[int], str | None] | None = None,
                  statustext: Callable[[int, str], None] = lambda severity, text: None,
                  clock: Callable[[], float] = time.monotonic, max_items: int = MAX_ITEMS,
@@ -135,7 +133,7 @@ class MissionProtocol:
             return
         if up.retries >= self.max_retries:
             self.upload = None
-            self._ack(up.peer, R.MAV_MISSION_OPERATION_CANCELLED)
+            self._ack(up.peer, mavlink.MAV_MISSION_OPERATION_CANCELLED)
             self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Mission upload timed out at item {up.next_seq}")
             return
         up.retries += 1
@@ -153,25 +151,25 @@ class MissionProtocol:
 
     def _on_count(self, msg: mavlink.MAVLink_message, peer: Peer) -> None:
         if msg.mission_type != mavlink.MAV_MISSION_TYPE_MISSION:  # no fence or rally storage
-            self._ack(peer, R.MAV_MISSION_UNSUPPORTED, msg.mission_type)
+            self._ack(peer, mavlink.MAV_MISSION_UNSUPPORTED, msg.mission_type)
             return
         if self.upload is not None and self.upload.peer != peer:
-            self._ack(peer, R.MAV_MISSION_DENIED)
+            self._ack(peer, mavlink.MAV_MISSION_DENIED)
             self.statustext(mavlink.MAV_SEVERITY_WARNING, "Mission upload denied: another upload in progress")
             return
         self.upload = None  # a new COUNT from the same peer restarts its upload
         reason = self.deny_change()
         if reason is not None:
-            self._ack(peer, R.MAV_MISSION_DENIED)
+            self._ack(peer, mavlink.MAV_MISSION_DENIED)
             self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Mission upload denied: {reason}")
             return
         if msg.count > self.max_items:
-            self._ack(peer, R.MAV_MISSION_NO_SPACE)
+            self._ack(peer, mavlink.MAV_MISSION_NO_SPACE)
             self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Mission too long: {msg.count} > {self.max_items}")
             return
         if msg.count == 0:  # the spec: an empty upload is a clear
             self.store.replace(())
-            self._ack(peer, R.MAV_MISSION_ACCEPTED)
+            self._ack(peer, mavlink.MAV_MISSION_ACCEPTED)
             return
         self.upload = _Upload(peer, msg.count, [], 0, 0.0)
         self._request(self.upload)
@@ -182,22 +180,22 @@ class MissionProtocol:
             done = self._completed
             if (done is not None and done[0] == peer and item.seq == done[1] - 1
                     and self.clock() - done[2] < ACK_REPEAT_WINDOW_S):
-                self._ack(peer, R.MAV_MISSION_ACCEPTED)  # our ACK was lost: say it again
+                self._ack(peer, mavlink.MAV_MISSION_ACCEPTED)  # our ACK was lost: say it again
             elif up is None:
-                self._ack(peer, R.MAV_MISSION_ERROR)  # an item with no upload going on
+                self._ack(peer, mavlink.MAV_MISSION_ERROR)  # an item with no upload going on
             return
         if mission_type != mavlink.MAV_MISSION_TYPE_MISSION:
-            self._abort(R.MAV_MISSION_INVALID, "Mission item of another mission type")
+            self._abort(mavlink.MAV_MISSION_INVALID, "Mission item of another mission type")
             return
         if item.seq >= up.count:
-            self._abort(R.MAV_MISSION_INVALID_SEQUENCE, f"Mission item {item.seq} beyond count {up.count}")
+            self._abort(mavlink.MAV_MISSION_INVALID_SEQUENCE, f"Mission item {item.seq} beyond count {up.count}")
             return
         if item.seq != up.next_seq:  # out of sequence: drop it, ask again for the expected one
             if item.seq > up.next_seq:
                 self._request(up)
             return
         result = validate_item(item)
-        if result != R.MAV_MISSION_ACCEPTED:
+        if result != mavlink.MAV_MISSION_ACCEPTED:
             self._abort(result, f"Mission item {item.seq} rejected: {_RESULT_NAMES.get(result, result)}")
             return
         up.items.append(item)
@@ -212,12 +210,12 @@ class MissionProtocol:
             return
         reason = self.deny_change()  # the vehicle may have started flying meanwhile
         if reason is not None:
-            self._abort(R.MAV_MISSION_DENIED, f"Mission upload denied: {reason}")
+            self._abort(mavlink.MAV_MISSION_DENIED, f"Mission upload denied: {reason}")
             return
         self.upload = None
         self.store.replace(up.items)
         self._completed = (peer, up.count, self.clock())
-        self._ack(peer, R.MAV_MISSION_ACCEPTED)
+        self._ack(peer, mavlink.MAV_MISSION_ACCEPTED)
         self.statustext(mavlink.MAV_SEVERITY_INFO, f"Mission accepted: {up.count} items")
 
     def _abort(self, result: int, *texts: str) -> None:
@@ -231,7 +229,7 @@ class MissionProtocol:
     def _on_ack(self, msg: mavlink.MAVLink_message, peer: Peer) -> None:
         """A GCS cancels an upload with an error ACK (the spec's "Canceling Operations")."""
         up = self.upload
-        if up is not None and up.peer == peer and msg.type != R.MAV_MISSION_ACCEPTED:
+        if up is not None and up.peer == peer and msg.type != mavlink.MAV_MISSION_ACCEPTED:
             self.upload = None
             self.statustext(mavlink.MAV_SEVERITY_INFO, "Mission upload cancelled by the sender")
 
@@ -243,24 +241,24 @@ class MissionProtocol:
     def _on_request(self, msg: mavlink.MAVLink_message, peer: Peer) -> None:
         items = self.store.items
         if msg.mission_type != mavlink.MAV_MISSION_TYPE_MISSION or not 0 <= msg.seq < len(items):
-            self._ack(peer, R.MAV_MISSION_INVALID_SEQUENCE, msg.mission_type)
+            self._ack(peer, mavlink.MAV_MISSION_INVALID_SEQUENCE, msg.mission_type)
             return
         current = 1 if msg.seq == self.store.current else 0
         self.send(peer, item_to_int(items[msg.seq], peer.sysid, peer.compid, current))
 
     def _on_clear(self, msg: mavlink.MAVLink_message, peer: Peer) -> None:
         if msg.mission_type not in (mavlink.MAV_MISSION_TYPE_MISSION, mavlink.MAV_MISSION_TYPE_ALL):
-            self._ack(peer, R.MAV_MISSION_ACCEPTED, msg.mission_type)  # nothing of that type is stored
+            self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, msg.mission_type)  # nothing of that type is stored
             return
         reason = self.deny_change()
         if reason is not None:
-            self._ack(peer, R.MAV_MISSION_DENIED, msg.mission_type)
+            self._ack(peer, mavlink.MAV_MISSION_DENIED, msg.mission_type)
             self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Mission clear denied: {reason}")
             return
         if self.upload is not None:
             self.upload = None
         self.store.replace(())
-        self._ack(peer, R.MAV_MISSION_ACCEPTED, msg.mission_type)
+        self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, msg.mission_type)
 
     def _on_set_current(self, msg: mavlink.MAVLink_message, peer: Peer) -> None:
         """MISSION_SET_CURRENT: success is the MISSION_CURRENT broadcast, failure a STATUSTEXT (spec)."""

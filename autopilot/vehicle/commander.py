@@ -54,7 +54,6 @@ from octo_core.state import VehicleState
 
 GROUND_PUSH_M = 0.5      # ground idle: the reference this far below the vehicle
 STATE_FRESH_S = 0.5      # wall s: a state older than this is not "fresh" (pre-arm, SYS_STATUS health)
-FORCE_MAGIC = 21196.0    # ARM_DISARM p2: force (MAVLink spec)
 STATUSTEXT_LEN = 50
 
 R_ACCEPTED = mavlink.MAV_RESULT_ACCEPTED

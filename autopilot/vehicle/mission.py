@@ -32,8 +32,6 @@ LOCAL_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED,)
 POSITION_FRAMES = GLOBAL_FRAMES + LOCAL_FRAMES
 ANY_FRAMES = POSITION_FRAMES + (mavlink.MAV_FRAME_MISSION,)
 
-R = mavlink  # MAV_MISSION_RESULT values live in the dialect module
-
 
 @dataclass(frozen=True)
 class MissionItem:
@@ -79,21 +77,21 @@ def _position_result(item: MissionItem, optional: bool) -> int:
     if not unset_xy:
         if item.frame in GLOBAL_FRAMES:
             if not (_finite(x) and -90.0 <= x <= 90.0):
-                return R.MAV_MISSION_INVALID_PARAM5_X
+                return mavlink.MAV_MISSION_INVALID_PARAM5_X
             if not (_finite(y) and -180.0 <= y <= 180.0):
-                return R.MAV_MISSION_INVALID_PARAM6_Y
+                return mavlink.MAV_MISSION_INVALID_PARAM6_Y
         else:
             if not (_finite(x) and abs(x) <= MAX_RANGE_M):
-                return R.MAV_MISSION_INVALID_PARAM5_X
+                return mavlink.MAV_MISSION_INVALID_PARAM5_X
             if not (_finite(y) and abs(y) <= MAX_RANGE_M):
-                return R.MAV_MISSION_INVALID_PARAM6_Y
+                return mavlink.MAV_MISSION_INVALID_PARAM6_Y
     elif not optional:
-        return R.MAV_MISSION_INVALID_PARAM5_X
+        return mavlink.MAV_MISSION_INVALID_PARAM5_X
     if math.isnan(z):
-        return R.MAV_MISSION_ACCEPTED if optional else R.MAV_MISSION_INVALID_PARAM7
+        return mavlink.MAV_MISSION_ACCEPTED if optional else mavlink.MAV_MISSION_INVALID_PARAM7
     if not _finite(z):
-        return R.MAV_MISSION_INVALID_PARAM7
-    return R.MAV_MISSION_ACCEPTED
+        return mavlink.MAV_MISSION_INVALID_PARAM7
+    return mavlink.MAV_MISSION_ACCEPTED
 
 
 def validate_item(item: MissionItem) -> int:
@@ -104,70 +102,70 @@ def validate_item(item: MissionItem) -> int:
     """
     c, f = item.command, item.frame
     if c not in SUPPORTED_COMMANDS:
-        return R.MAV_MISSION_UNSUPPORTED
+        return mavlink.MAV_MISSION_UNSUPPORTED
     frames = ANY_FRAMES if c in (mavlink.MAV_CMD_DO_CHANGE_SPEED, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH,
                                  mavlink.MAV_CMD_NAV_LAND) else POSITION_FRAMES
     if f not in frames:
-        return R.MAV_MISSION_UNSUPPORTED_FRAME
+        return mavlink.MAV_MISSION_UNSUPPORTED_FRAME
     p1, p2, p3, p4 = item.param1, item.param2, item.param3, item.param4
     if c == mavlink.MAV_CMD_NAV_WAYPOINT:
         if not _optional_nonneg(p1):
-            return R.MAV_MISSION_INVALID_PARAM1
+            return mavlink.MAV_MISSION_INVALID_PARAM1
         if not (_optional_nonneg(p2) and (math.isnan(p2) or p2 <= MAX_RANGE_M)):
-            return R.MAV_MISSION_INVALID_PARAM2
+            return mavlink.MAV_MISSION_INVALID_PARAM2
         if not (math.isnan(p3) or _finite(p3)):
-            return R.MAV_MISSION_INVALID_PARAM3
+            return mavlink.MAV_MISSION_INVALID_PARAM3
         if not yaw_ok(p4):
-            return R.MAV_MISSION_INVALID_PARAM4
+            return mavlink.MAV_MISSION_INVALID_PARAM4
         return _position_result(item, optional=False)
     if c == mavlink.MAV_CMD_NAV_LOITER_TURNS:
         if not (_finite(p1) and 0.0 < p1 <= MAX_TURNS):
-            return R.MAV_MISSION_INVALID_PARAM1
+            return mavlink.MAV_MISSION_INVALID_PARAM1
         if not (math.isnan(p3) or (_finite(p3) and abs(p3) <= MAX_RADIUS_M)):
-            return R.MAV_MISSION_INVALID_PARAM3
+            return mavlink.MAV_MISSION_INVALID_PARAM3
         return _position_result(item, optional=True)
     if c == mavlink.MAV_CMD_NAV_LOITER_TIME:
         if not (_finite(p1) and p1 >= 0.0):
-            return R.MAV_MISSION_INVALID_PARAM1
+            return mavlink.MAV_MISSION_INVALID_PARAM1
         return _position_result(item, optional=True)
     if c == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-        return R.MAV_MISSION_ACCEPTED
+        return mavlink.MAV_MISSION_ACCEPTED
     if c == mavlink.MAV_CMD_NAV_LAND:
         if not yaw_ok(p4):
-            return R.MAV_MISSION_INVALID_PARAM4
+            return mavlink.MAV_MISSION_INVALID_PARAM4
         if f == mavlink.MAV_FRAME_MISSION:
-            return R.MAV_MISSION_ACCEPTED
+            return mavlink.MAV_MISSION_ACCEPTED
         return _position_result(replace(item, z=math.nan), optional=True)
     if c == mavlink.MAV_CMD_NAV_TAKEOFF:
         if not yaw_ok(p4):
-            return R.MAV_MISSION_INVALID_PARAM4
-        return _position_result(item, optional=True) if _finite(item.z) else R.MAV_MISSION_INVALID_PARAM7
+            return mavlink.MAV_MISSION_INVALID_PARAM4
+        return _position_result(item, optional=True) if _finite(item.z) else mavlink.MAV_MISSION_INVALID_PARAM7
     if c == mavlink.MAV_CMD_DO_CHANGE_SPEED:
         if not (math.isnan(p1) or p1 in (0.0, 1.0, 2.0, 3.0)):
-            return R.MAV_MISSION_INVALID_PARAM1
+            return mavlink.MAV_MISSION_INVALID_PARAM1
         if not (p2 in (-1.0, -2.0) or (_finite(p2) and 0.0 < p2 <= MAX_SPEED_M_S)):
-            return R.MAV_MISSION_INVALID_PARAM2
-        return R.MAV_MISSION_ACCEPTED
+            return mavlink.MAV_MISSION_INVALID_PARAM2
+        return mavlink.MAV_MISSION_ACCEPTED
     if c == MAV_CMD_OCTO_STEP:
         if not (_finite(p1) and p1 >= 0.0):
-            return R.MAV_MISSION_INVALID_PARAM1
+            return mavlink.MAV_MISSION_INVALID_PARAM1
         if not yaw_ok(p4):
-            return R.MAV_MISSION_INVALID_PARAM4
+            return mavlink.MAV_MISSION_INVALID_PARAM4
         return _position_result(item, optional=False)
     if c == MAV_CMD_OCTO_CIRCLE:
         if not (_finite(p1) and 0.0 < p1 <= MAX_RADIUS_M):
-            return R.MAV_MISSION_INVALID_PARAM1
+            return mavlink.MAV_MISSION_INVALID_PARAM1
         if not (_finite(p2) and p2 > 0.0):
-            return R.MAV_MISSION_INVALID_PARAM2
+            return mavlink.MAV_MISSION_INVALID_PARAM2
         w = 2.0 * math.pi / p2
         if p1 * w > MAX_SPEED_M_S or p1 * w * w > MAX_ACCEL_M_S2:
-            return R.MAV_MISSION_INVALID_PARAM2
+            return mavlink.MAV_MISSION_INVALID_PARAM2
         if not (_finite(p3) and 0.0 < p3 <= MAX_TURNS):
-            return R.MAV_MISSION_INVALID_PARAM3
+            return mavlink.MAV_MISSION_INVALID_PARAM3
         if not yaw_ok(p4):
-            return R.MAV_MISSION_INVALID_PARAM4
+            return mavlink.MAV_MISSION_INVALID_PARAM4
         return _position_result(item, optional=False)
-    return R.MAV_MISSION_UNSUPPORTED  # pragma: no cover - SUPPORTED_COMMANDS is exhaustive
+    return mavlink.MAV_MISSION_UNSUPPORTED  # pragma: no cover - SUPPORTED_COMMANDS is exhaustive
 
 
 SUPPORTED_COMMANDS = frozenset((
@@ -202,6 +200,6 @@ class Verdict:
 
     @property
     def ok(self) -> bool:
-        return self.result == R.MAV_MISSION_ACCEPTED
+        return self.result == mavlink.MAV_MISSION_ACCEPTED
 
 
