@@ -30,10 +30,11 @@ from autopilot.sim_link import StateDecoder
 from autopilot.sim_link_loop import LinkRunner, LockstepRunner, RealtimeRunner
 from autopilot.vehicle.commander import Commander
 from octo_core.airframe import AirframeError, load_airframe
+from octo_core.byte_links import open_link, parse_endpoint
 from octo_core.geodesy import DEFAULT_HOME, LocalTangentPlane, parse_home
 from octo_core.sim_link_messages import AUTOPILOT_COMPID, AUTOPILOT_SYSID
 from octo_core.timeseries import write_csv
-from octo_core.transport import MavlinkPort, open_link, parse_endpoint, pin_to_cpu
+from octo_core.transport import MavlinkPort, pin_to_cpu
 
 PROG = "octo-autopilot"
 DEFAULT_SIM = "tcp:127.0.0.1:4560"

@@ -32,9 +32,10 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.flight_loop import FlightLoop, TickResult
 from autopilot.sim_link import StateDecoder, StateSample, actuator_controls
+from octo_core.byte_links import TcpClientLink
 from octo_core.protocol import HEARTBEAT_PERIOD_S
 from octo_core.sim_link_messages import MSG_ID_HIL_SENSOR, MSG_ID_HIL_STATE_QUATERNION, SIM_COMPID, SIM_SYSID
-from octo_core.transport import MavlinkPort, TcpClientLink
+from octo_core.transport import MavlinkPort
 
 STALE_AFTER_S = 0.100
 UNUSED_STREAMS = (MSG_ID_HIL_SENSOR, MSG_ID_HIL_STATE_QUATERNION)

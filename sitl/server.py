@@ -15,9 +15,10 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from octo_core.airframe import AirframeError, load_airframe
+from octo_core.byte_links import open_link, parse_endpoint
 from octo_core.geodesy import DEFAULT_HOME, LocalTangentPlane, parse_home
 from octo_core.sim_link_messages import SIM_COMPID, SIM_SYSID
-from octo_core.transport import MavlinkPort, open_link, parse_endpoint, pin_to_cpu
+from octo_core.transport import MavlinkPort, pin_to_cpu
 from sitl.pacing import format_speed, parse_speed
 from sitl.sensors import ESC_RATE_HZ, GPS_RATE_HZ
 from sitl.server_loop import PROG, PlantLog, ServerOptions, SimulatorServer

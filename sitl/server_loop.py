@@ -16,6 +16,7 @@ from typing import TextIO
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from octo_core.byte_links import Endpoint
 from octo_core.geodesy import DEFAULT_HOME, Home
 from octo_core.loop_stats import RowBuffer
 from octo_core.protocol import HEARTBEAT_PERIOD_S
@@ -27,7 +28,7 @@ from octo_core.sim_link_messages import (
 )
 from octo_core.state import euler_from_quaternions
 from octo_core.timeseries import TIMESERIES_COLUMNS
-from octo_core.transport import Endpoint, MavlinkPort, report_dropped
+from octo_core.transport import MavlinkPort, report_dropped
 from sitl.pacing import LockstepPacer
 from sitl.sensors import ESC_RATE_HZ, GPS_RATE_HZ
 from sitl.session import PHYSICS_RATE_HZ, SENSOR_RATE_HZ, SimulatorSession, TruthRow

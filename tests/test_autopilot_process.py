@@ -15,10 +15,11 @@ from autopilot.control.references import StepReference
 from autopilot.flight_loop import FAILSAFE_HOLD_S, MAX_DT_FACTOR, FlightLoop, ReferenceTable, hover_command
 from autopilot.sim_link_loop import DeadlineScheduler
 from octo_core.airframe import load_airframe
+from octo_core.byte_links import TcpServerLink
 from octo_core.loop_stats import LoopStats
 from octo_core.sim_link_messages import MSG_ID_HIL_SENSOR, MSG_ID_HIL_STATE_QUATERNION
 from octo_core.state import VehicleState
-from octo_core.transport import MavlinkPort, TcpServerLink
+from octo_core.transport import MavlinkPort
 from processes import free_port, stop
 from sitl import hil_messages as hil
 

@@ -9,6 +9,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.sim_link import StateDecoder, actuator_controls
+from octo_core.byte_links import ByteLink
 from octo_core.frames import rotation_matrix
 from octo_core.geodesy import LocalTangentPlane
 from octo_core.sim_link_messages import (
@@ -22,7 +23,7 @@ from octo_core.sim_link_messages import (
     rpm_from_rad_s,
 )
 from octo_core.state import VehicleState, quaternion_from_euler
-from octo_core.transport import ByteLink, MavlinkPort
+from octo_core.transport import MavlinkPort
 from sitl import hil_messages as hil
 from sitl.hil_messages import ActuatorDecoder
 

@@ -24,8 +24,9 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.sim_link import actuator_controls
+from octo_core.byte_links import ByteLink, TcpClientLink, UdpLink
 from octo_core.sim_link_messages import encode, new_codec
-from octo_core.transport import ByteLink, MavlinkPort, TcpClientLink, UdpLink
+from octo_core.transport import MavlinkPort
 from processes import stop
 
 WAIT_S = 90.0  # a bound: the plant compiles (or loads) its kernels before it listens
