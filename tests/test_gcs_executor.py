@@ -191,7 +191,7 @@ def test_waypoint_mission_is_smooth_and_reports_every_item() -> None:
 @pytest.mark.parametrize("frame", [M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                                    M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT])
 def test_global_frames_resolve_to_the_same_point(frame: int) -> None:
-    from autopilot.vehicle.mission_executor import target_ned
+    from autopilot.vehicle.phases import target_ned
     v = InProcessVehicle()
     lat, lon, alt = v.ltp.ned_to_geodetic(np.array([3.0, -4.0, -6.0]))
     z = alt if frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT) else alt - v.ltp.home.alt_m

@@ -12,7 +12,7 @@ from autopilot.gcs.mission_protocol import ITEM_TIMEOUT_S, MAX_RETRIES, MissionP
 from autopilot.gcs.peer import Peer
 from autopilot.vehicle.feasibility import check_mission
 from autopilot.vehicle.mission import MissionItem, MissionStore, validate_item
-from autopilot.vehicle.mission_executor import FlightSettings
+from autopilot.vehicle.phases import FlightSettings
 from octo_core.geodesy import DEFAULT_HOME, LocalTangentPlane
 from octo_core.mission_wire import MAV_CMD_OCTO_CIRCLE, MAV_CMD_OCTO_STEP
 

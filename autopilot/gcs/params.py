@@ -46,7 +46,7 @@ from autopilot.control.gains import (
 )
 from autopilot.gcs.peer import Peer
 from autopilot.vehicle.mission import MAX_RANGE_M
-from autopilot.vehicle.mission_executor import FlightSettings
+from autopilot.vehicle.phases import FlightSettings
 
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
 CHANNEL_SUFFIX = {"x": "X", "y": "Y", "roll": "ROLL", "pitch": "PITCH", "z": "Z", "yaw": "YAW"}

@@ -18,6 +18,14 @@ sits at the controller's thrust floor, the rotors spin and the vehicle stays dow
 flight starts from the ground (mission, takeoff, offboard) the controller is reset, as PX4
 resets its integrators while landed, and the first phase starts from rest at the vehicle:
 a mission started on the ground therefore flies exactly as the flight core's run from t = 0.
+
+One module on purpose: the Commander is one state machine, the vehicle's arming and mode
+logic. Its loop interface, its commands, its wall-clock failsafes and its reports read and
+change the same few fields (armed, mode, program, failsafe, the land detector) and must see
+each other's changes within a tick; split across files, a transition's rule would sit in
+one place and its preconditions in another. What it drives is apart: phases and the mission
+executor (phases, mission_executor), land detection and watchdogs (failsafe), offboard
+setpoints (offboard), mission feasibility (feasibility), flight modes (modes).
 """
 from __future__ import annotations
 
@@ -34,21 +42,9 @@ from autopilot.control.gains import G_THRUST_FLOOR
 from autopilot.vehicle import feasibility, offboard
 from autopilot.vehicle.failsafe import LandDetector, Watchdog
 from autopilot.vehicle.mission import MAX_ALTITUDE_M, MAX_RANGE_M, MissionItem, MissionStore, Verdict
-from autopilot.vehicle.mission_executor import (
-    Context,
-    FlightSettings,
-    HoldForever,
-    MissionExecutor,
-    Move,
-    Program,
-    SpeedOverrides,
-    land_phases,
-    rest_at,
-    rtl_phases,
-    takeoff_phases,
-    target_ned,
-)
+from autopilot.vehicle.mission_executor import MissionExecutor, Program, land_phases, rtl_phases, takeoff_phases
 from autopilot.vehicle.modes import FlightMode
+from autopilot.vehicle.phases import Context, FlightSettings, HoldForever, Move, SpeedOverrides, rest_at, target_ned
 from octo_core.geodesy import LocalTangentPlane
 from octo_core.state import VehicleState
 

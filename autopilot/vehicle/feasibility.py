@@ -47,7 +47,7 @@ from autopilot.vehicle.mission import (
     MissionItem,
     Verdict,
 )
-from autopilot.vehicle.mission_executor import FlightSettings, target_ned
+from autopilot.vehicle.phases import FlightSettings, target_ned
 from octo_core.geodesy import LocalTangentPlane
 
 M = mavlink
