@@ -120,7 +120,7 @@ class LinkRunner:
 
         SET_MESSAGE_INTERVAL (COMMAND_LONG 511, interval -1 = off) for HIL_SENSOR and
         HIL_STATE_QUATERNION: the ABSMC flies on ODOMETRY and has no estimator for raw
-        sensors, and decoding them would cost a third of the exchange. Only after an
+        sensors, and decoding them would be a large share of the exchange. Only after an
         ODOMETRY has arrived, so that a plant speaking only HIL_STATE_QUATERNION keeps it.
         """
         if not self.trim_streams or self._streams_trimmed or sample.source != "ODOMETRY":

@@ -1,10 +1,11 @@
 """The body(FRD) → NED rotation of a unit quaternion [w, x, y, z], written once for every side.
 
 R(q) is the paper's R_t (eq. 11; docs/DESIGN.md "Frames and state"). `rotation_elements`
-is the one definition: the plant's kernels compile it (`rotation_matrix`), and the link's
-encoders and decoders run the same source interpreted (`body_to_ned`, `ned_to_body`), where
-a call into compiled code would cost more than the nine products and the numbers stay
-exactly those of plain Python floats.
+is the one definition: the plant's kernels compile it (`rotation_matrix`), and Python
+callers (the link's encoder and decoder, the sensor models) run the same source
+interpreted (`body_to_ned`, `ned_to_body`, `rotation_array`): a call into compiled code
+would cost more than the nine products, and would compile at its first use, in the middle
+of a flight's first exchange. Both give the same bits (tests/test_frames.py).
 """
 from __future__ import annotations
 
@@ -36,6 +37,11 @@ def rotation_matrix(q: np.ndarray) -> np.ndarray:
         for j in range(3):
             r[i, j] = e[3 * i + j]
     return r
+
+
+def rotation_array(q: Sequence[float]) -> np.ndarray:
+    """R(q) as a 3×3 array for a unit quaternion [w, x, y, z], from Python (interpreted)."""
+    return np.array(_elements(*q)).reshape(3, 3)
 
 
 def body_to_ned(q: Sequence[float], v: Sequence[float]) -> tuple[float, float, float]:

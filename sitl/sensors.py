@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from octo_core.frames import rotation_matrix
+from octo_core.frames import rotation_array
 from octo_core.geodesy import LocalTangentPlane
 from octo_core.state import VehicleState
 
@@ -130,7 +130,7 @@ class SensorModel:
         """Accelerometer, gyro, magnetometer and barometer readings."""
         n = self.noise
         q = np.asarray(truth.quaternion, dtype=float)
-        r_bn = rotation_matrix(q / np.linalg.norm(q))
+        r_bn = rotation_array(q / np.linalg.norm(q))
         alt = self.ltp.home.alt_m - float(truth.position_ned[2])
         pressure = isa_pressure_hpa(alt) + float(self._gauss(n.baro_hpa))
         return ImuReading(

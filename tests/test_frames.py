@@ -6,8 +6,11 @@ import math
 import numpy as np
 import pytest
 
-from octo_core.frames import body_to_ned, ned_to_body, rotation_elements, rotation_matrix
+from octo_core.airframe import load_airframe
+from octo_core.frames import body_to_ned, ned_to_body, rotation_array, rotation_matrix
 from octo_core.state import quaternion_from_euler
+from sitl.dynamics import STATE_QUAT, STATE_ROTORS, STATE_VEL, derivative
+from sitl.plant import Plant
 
 
 def euler_rotation(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -38,12 +41,11 @@ def test_yaw_east_turns_body_forward_into_east() -> None:
 
 
 def test_the_compiled_kernel_and_the_interpreted_helpers_give_the_same_bits() -> None:
-    """The plant's kernel (compiled) and the link's encoder/decoder (interpreted) share one formula
-    and must not differ by even a rounding: R v and R^T v from the matrix equal the helpers exactly."""
-    interpreted = getattr(rotation_elements, "py_func", rotation_elements)
+    """The plant's kernel (compiled) and the Python side (interpreted) share one formula and must
+    not differ by even a rounding: the matrices, and R v, R^T v from them, equal exactly."""
     for q in random_quaternions(200):
         r = rotation_matrix(q)
-        assert r.tolist() == np.array(interpreted(*q)).reshape(3, 3).tolist()
+        assert r.tolist() == rotation_array(q).tolist()
         v = (1.5, -0.25, 3.0)
         rows = [r[i, 0] * v[0] + r[i, 1] * v[1] + r[i, 2] * v[2] for i in range(3)]
         cols = [r[0, i] * v[0] + r[1, i] * v[1] + r[2, i] * v[2] for i in range(3)]
@@ -56,3 +58,18 @@ def test_ned_to_body_inverts_body_to_ned() -> None:
         v = np.array([0.4, -2.0, 1.25])
         np.testing.assert_allclose(body_to_ned(q, ned_to_body(q, v)), v, atol=1e-12)
         assert np.linalg.det(rotation_matrix(q)) == pytest.approx(1.0, abs=1e-12)
+
+
+
+def test_the_plant_kernel_rotates_its_thrust_with_the_shared_rotation() -> None:
+    """The rotation compiled inside the plant's derivative (eq. 10): v' = g e3 - (T/m) R e3 at rest."""
+    plant = Plant(load_airframe())
+    x = plant.x.copy()
+    q = quaternion_from_euler(np.array([0.2, -0.1, 0.5]))
+    x[STATE_QUAT:STATE_QUAT + 4] = q
+    omega = np.full(plant.airframe.n_rotors, 400.0)
+    x[STATE_ROTORS:] = omega
+    dx = derivative(x, omega, plant.params, plant.geometry)
+    thrust = plant.airframe.thrust_coefficient * float(np.sum(omega ** 2))  # ideal: every rotor k w^2
+    expected = np.array([0.0, 0.0, plant.airframe.gravity]) - thrust / plant.airframe.mass_kg * rotation_array(q)[:, 2]
+    np.testing.assert_allclose(dx[STATE_VEL:STATE_VEL + 3], expected, rtol=1e-12, atol=1e-12)
