@@ -27,7 +27,7 @@ from octo_core.sim_link_messages import (
     seconds_from_time_usec,
 )
 from octo_core.state import euler_from_quaternions
-from octo_core.timeseries import TIMESERIES_COLUMNS
+from octo_core.timeseries import FLOAT_FORMAT, TIMESERIES_COLUMNS
 from octo_core.transport import MavlinkPort, report_dropped
 from sitl.pacing import LockstepPacer
 from sitl.sensors import ESC_RATE_HZ, GPS_RATE_HZ
@@ -43,7 +43,7 @@ class PlantLog:
     """plant.csv: the plant's truth at every exchange, in the time series' column names.
 
     Columns t, x..r and w1..wN as TIMESERIES_COLUMNS names them, then the command u1..uN
-    held from t and `landed`; numbers as `%.12g` like the time series. Rows are kept in
+    held from t and `landed`; numbers in the time series' FLOAT_FORMAT. Rows are kept in
     memory and written on close (after SIGINT/SIGTERM too), so that formatting text stays
     off the lockstep exchange.
     """
@@ -70,7 +70,7 @@ class PlantLog:
         a = self._rows.values
         euler = euler_from_quaternions(a[:, 7:11])
         table = np.column_stack((a[:, :7], euler, a[:, 11:]))
-        row_format = ",".join(["%.12g"] * len(names))
+        row_format = ",".join([FLOAT_FORMAT] * len(names))
         with self.path.open("w", encoding="ascii", newline="\n") as fh:
             fh.write(",".join(names) + "\n")
             if len(table):
