@@ -58,11 +58,11 @@ from autopilot.vehicle.modes import mode_from_custom, mode_from_do_set_mode
 from octo_core.mission_wire import INT32_MAX
 from octo_core.protocol import ARM_FORCE_MAGIC
 
-M = mavlink
 ACK_HISTORY = 256  # COMMAND_ACKs kept for logs and tests: a long session's memory stays flat
 DEDUP_WINDOW_S = 2.5
-QUERIES = frozenset((M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_GET_HOME_POSITION, M.MAV_CMD_GET_MESSAGE_INTERVAL,
-                     M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES))
+QUERIES = frozenset((mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_GET_HOME_POSITION,
+                     mavlink.MAV_CMD_GET_MESSAGE_INTERVAL,
+                     mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES))
 
 
 @dataclass(frozen=True)
@@ -80,7 +80,7 @@ class Command:
 
 def from_long(msg: mavlink.MAVLink_command_long_message) -> Command:
     return Command(msg.command, (msg.param1, msg.param2, msg.param3, msg.param4), msg.param5, msg.param6,
-                   msg.param7, M.MAV_FRAME_GLOBAL, is_long=True)
+                   msg.param7, mavlink.MAV_FRAME_GLOBAL, is_long=True)
 
 
 def from_int(msg: mavlink.MAVLink_command_int_message) -> Command:
@@ -143,23 +143,25 @@ class Rule:
 
 
 RULES: dict[int, Rule] = {
-    M.MAV_CMD_COMPONENT_ARM_DISARM: Rule((one_of(0.0, 1.0), one_of(0.0, ARM_FORCE_MAGIC, nan=True), R, R), NONE, R),
-    M.MAV_CMD_NAV_TAKEOFF: Rule((real(-90.0, 90.0, nan=True), R, R, yaw_ok), POSITION, ALTITUDE),  # p1 pitch
-    M.MAV_CMD_NAV_LAND: Rule((ALTITUDE, integer(0, 2, nan=True), R, yaw_ok), POSITION, ALTITUDE),  # abort alt, mode
-    M.MAV_CMD_NAV_RETURN_TO_LAUNCH: Rule((R, R, R, R), NONE, R),
-    M.MAV_CMD_MISSION_START: Rule((integer(0, UINT16_MAX, nan=True), integer(-1, UINT16_MAX, nan=True), R, R),
+    mavlink.MAV_CMD_COMPONENT_ARM_DISARM: Rule((one_of(0.0, 1.0), one_of(0.0, ARM_FORCE_MAGIC, nan=True), R, R),
+                                               NONE, R),
+    mavlink.MAV_CMD_NAV_TAKEOFF: Rule((real(-90.0, 90.0, nan=True), R, R, yaw_ok), POSITION, ALTITUDE),  # p1 pitch
+    # p1 abort altitude, p2 precision-land mode
+    mavlink.MAV_CMD_NAV_LAND: Rule((ALTITUDE, integer(0, 2, nan=True), R, yaw_ok), POSITION, ALTITUDE),
+    mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: Rule((R, R, R, R), NONE, R),
+    mavlink.MAV_CMD_MISSION_START: Rule((integer(0, UINT16_MAX, nan=True), integer(-1, UINT16_MAX, nan=True), R, R),
                                   NONE, R),
-    M.MAV_CMD_DO_SET_MODE: Rule((integer(0, 255), integer(0, UINT32_MAX), integer(0, 255), R), NONE, R),
-    M.MAV_CMD_DO_REPOSITION: Rule((real(-1.0, MAX_SPEED_M_S, nan=True),  # p1 ground speed, −1 default
+    mavlink.MAV_CMD_DO_SET_MODE: Rule((integer(0, 255), integer(0, UINT32_MAX), integer(0, 255), R), NONE, R),
+    mavlink.MAV_CMD_DO_REPOSITION: Rule((real(-1.0, MAX_SPEED_M_S, nan=True),  # p1 ground speed, −1 default
                                    integer(0, 3, nan=True), real(-MAX_RADIUS_M, MAX_RADIUS_M, nan=True), yaw_ok),
                                   POSITION, ALTITUDE),
-    M.MAV_CMD_DO_SET_MISSION_CURRENT: Rule((integer(-1, UINT16_MAX), one_of(0.0, 1.0, nan=True), R, R), NONE, R),
-    M.MAV_CMD_DO_CHANGE_SPEED: Rule((integer(0, 3, nan=True), speed, real(-2.0, 100.0, nan=True), R), NONE, R),
-    M.MAV_CMD_GET_HOME_POSITION: Rule((R, R, R, R), NONE, R),
-    M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: Rule((one_of(0.0, 1.0, nan=True), R, R, R), NONE, R),
-    M.MAV_CMD_REQUEST_MESSAGE: Rule((integer(0, UINT16_MAX), R, R, R), NONE, RESPONSE_TARGET),
-    M.MAV_CMD_SET_MESSAGE_INTERVAL: Rule((integer(0, UINT16_MAX), interval, R, R), NONE, RESPONSE_TARGET),
-    M.MAV_CMD_GET_MESSAGE_INTERVAL: Rule((integer(0, UINT16_MAX), R, R, R), NONE, R),
+    mavlink.MAV_CMD_DO_SET_MISSION_CURRENT: Rule((integer(-1, UINT16_MAX), one_of(0.0, 1.0, nan=True), R, R), NONE, R),
+    mavlink.MAV_CMD_DO_CHANGE_SPEED: Rule((integer(0, 3, nan=True), speed, real(-2.0, 100.0, nan=True), R), NONE, R),
+    mavlink.MAV_CMD_GET_HOME_POSITION: Rule((R, R, R, R), NONE, R),
+    mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: Rule((one_of(0.0, 1.0, nan=True), R, R, R), NONE, R),
+    mavlink.MAV_CMD_REQUEST_MESSAGE: Rule((integer(0, UINT16_MAX), R, R, R), NONE, RESPONSE_TARGET),
+    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: Rule((integer(0, UINT16_MAX), interval, R, R), NONE, RESPONSE_TARGET),
+    mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: Rule((integer(0, UINT16_MAX), R, R, R), NONE, R),
 }
 
 
@@ -226,7 +228,7 @@ class CommandHandler:
             cmd = from_int(msg)
         elif t == "SET_MODE":
             if self.for_us(msg.target_system, None):
-                self._ack(peer, M.MAV_CMD_DO_SET_MODE, self._set_mode_message(msg))
+                self._ack(peer, mavlink.MAV_CMD_DO_SET_MODE, self._set_mode_message(msg))
             return True
         else:
             return False
@@ -251,16 +253,16 @@ class CommandHandler:
     def _ack(self, peer: Peer, command: int, result: int) -> None:
         self.acks.append((command, result))
         self.ack_count += 1
-        self.send(peer, M.MAVLink_command_ack_message(command, result, 0, 0, peer.sysid, peer.compid))
+        self.send(peer, mavlink.MAVLink_command_ack_message(command, result, 0, 0, peer.sysid, peer.compid))
 
     def _set_mode_message(self, msg: mavlink.MAVLink_message) -> int:
         """SET_MODE (11), as QGroundControl sends it: custom_mode in PX4 encoding."""
-        if not msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return M.MAV_RESULT_DENIED
+        if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return mavlink.MAV_RESULT_DENIED
         mode = mode_from_custom(msg.custom_mode)
         if mode is None:
-            self.commander.statustext(M.MAV_SEVERITY_WARNING, f"Mode {msg.custom_mode} unsupported")
-            return M.MAV_RESULT_DENIED
+            self.commander.statustext(mavlink.MAV_SEVERITY_WARNING, f"Mode {msg.custom_mode} unsupported")
+            return mavlink.MAV_RESULT_DENIED
         return self.commander.set_mode(mode)
 
     def execute(self, cmd: Command, peer: Peer) -> tuple[int, list[mavlink.MAVLink_message]]:
@@ -269,58 +271,58 @@ class CommandHandler:
         p1, p2, p3, p4 = cmd.params
         k = cmd.command
         if k not in RULES:
-            return M.MAV_RESULT_UNSUPPORTED, []
+            return mavlink.MAV_RESULT_UNSUPPORTED, []
         bad = refusal(cmd)
         if bad is not None:  # nothing is acted on: the arm state, mode, mission and streams stay
-            c.statustext(M.MAV_SEVERITY_WARNING, f"{_name(k)} denied: {bad}")
-            return M.MAV_RESULT_DENIED, []
-        if k == M.MAV_CMD_COMPONENT_ARM_DISARM:  # p1 is exactly 1.0 or 0.0 here
+            c.statustext(mavlink.MAV_SEVERITY_WARNING, f"{_name(k)} denied: {bad}")
+            return mavlink.MAV_RESULT_DENIED, []
+        if k == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:  # p1 is exactly 1.0 or 0.0 here
             force = p2 == ARM_FORCE_MAGIC
             return (c.arm(force) if p1 == 1.0 else c.disarm(force)), []
-        if k == M.MAV_CMD_NAV_TAKEOFF:
+        if k == mavlink.MAV_CMD_NAV_TAKEOFF:
             return c.takeoff(self._altitude_above_home(cmd), p4), []
-        if k == M.MAV_CMD_NAV_LAND:
-            frame = cmd.frame if cmd.frame in GLOBAL_FRAMES + LOCAL_FRAMES else M.MAV_FRAME_MISSION
+        if k == mavlink.MAV_CMD_NAV_LAND:
+            frame = cmd.frame if cmd.frame in GLOBAL_FRAMES + LOCAL_FRAMES else mavlink.MAV_FRAME_MISSION
             return c.land(cmd.x, cmd.y, frame, p4), []
-        if k == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+        if k == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             return c.return_to_launch(), []
-        if k == M.MAV_CMD_MISSION_START:
+        if k == mavlink.MAV_CMD_MISSION_START:
             first = 0 if math.isnan(p1) else int(p1)
             return c.start_mission(first), []
-        if k == M.MAV_CMD_DO_SET_MODE:
+        if k == mavlink.MAV_CMD_DO_SET_MODE:
             mode = mode_from_do_set_mode(p2, p3)
             if mode is None:
-                c.statustext(M.MAV_SEVERITY_WARNING, f"Mode {p2:g}/{p3:g} unsupported")
-                return M.MAV_RESULT_DENIED, []
+                c.statustext(mavlink.MAV_SEVERITY_WARNING, f"Mode {p2:g}/{p3:g} unsupported")
+                return mavlink.MAV_RESULT_DENIED, []
             return c.set_mode(mode), []
-        if k == M.MAV_CMD_DO_REPOSITION:
-            frame = cmd.frame if cmd.frame in GLOBAL_FRAMES + LOCAL_FRAMES else M.MAV_FRAME_GLOBAL
+        if k == mavlink.MAV_CMD_DO_REPOSITION:
+            frame = cmd.frame if cmd.frame in GLOBAL_FRAMES + LOCAL_FRAMES else mavlink.MAV_FRAME_GLOBAL
             item = MissionItem(0, frame, k, x=cmd.x, y=cmd.y, z=cmd.z)
             return c.reposition(item, p4), []
-        if k == M.MAV_CMD_DO_SET_MISSION_CURRENT:
+        if k == mavlink.MAV_CMD_DO_SET_MISSION_CURRENT:
             seq = c.store.current if p1 == -1 else int(p1)  # -1: the current item
             reason = c.set_current_item(seq)
             if reason is not None:
-                c.statustext(M.MAV_SEVERITY_WARNING, f"Set current item failed: {reason}")
-                return M.MAV_RESULT_DENIED, []
-            return M.MAV_RESULT_ACCEPTED, []
-        if k == M.MAV_CMD_DO_CHANGE_SPEED:
+                c.statustext(mavlink.MAV_SEVERITY_WARNING, f"Set current item failed: {reason}")
+                return mavlink.MAV_RESULT_DENIED, []
+            return mavlink.MAV_RESULT_ACCEPTED, []
+        if k == mavlink.MAV_CMD_DO_CHANGE_SPEED:
             c.speeds.set(p1, p2)  # until the mode changes; MIS_SPEED & co. stay as they are
-            return M.MAV_RESULT_ACCEPTED, []
-        if k == M.MAV_CMD_GET_HOME_POSITION:
-            return self._request(M.MAVLINK_MSG_ID_HOME_POSITION)
-        if k == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            return self._request(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
-        if k == M.MAV_CMD_REQUEST_MESSAGE:
+            return mavlink.MAV_RESULT_ACCEPTED, []
+        if k == mavlink.MAV_CMD_GET_HOME_POSITION:
+            return self._request(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+        if k == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            return self._request(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        if k == mavlink.MAV_CMD_REQUEST_MESSAGE:
             return self._request(int(p1))
-        if k == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+        if k == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             return self._set_interval(peer, p1, p2), []
-        if k == M.MAV_CMD_GET_MESSAGE_INTERVAL:
+        if k == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
             mid = int(p1)
             sched = self.schedulers[peer.link]
             iv = sched.intervals.get(mid) if mid in STREAMABLE else 0
             interval_us = 0 if mid not in STREAMABLE else (-1 if iv is None else min(int(round(iv * 1e6)), INT32_MAX))
-            return M.MAV_RESULT_ACCEPTED, [M.MAVLink_message_interval_message(mid, interval_us)]
+            return mavlink.MAV_RESULT_ACCEPTED, [mavlink.MAVLink_message_interval_message(mid, interval_us)]
         raise AssertionError(f"a rule without a handler: {k}")  # pragma: no cover - RULES lists the handled
 
     def _altitude_above_home(self, cmd: Command) -> float:
@@ -336,18 +338,18 @@ class CommandHandler:
 
     def _request(self, msg_id: int) -> tuple[int, list[mavlink.MAVLink_message]]:
         if msg_id not in ON_REQUEST:
-            return M.MAV_RESULT_DENIED, []
-        if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
-            return M.MAV_RESULT_ACCEPTED, []  # it goes out every second anyway
+            return mavlink.MAV_RESULT_DENIED, []
+        if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            return mavlink.MAV_RESULT_ACCEPTED, []  # it goes out every second anyway
         msgs = self.telemetry.build(msg_id, self.commander.last)
         if msgs is None:
-            return M.MAV_RESULT_TEMPORARILY_REJECTED, []
-        return M.MAV_RESULT_ACCEPTED, msgs
+            return mavlink.MAV_RESULT_TEMPORARILY_REJECTED, []
+        return mavlink.MAV_RESULT_ACCEPTED, msgs
 
     def _set_interval(self, peer: Peer, p1: float, p2: float) -> int:
         mid = int(p1)
         if mid not in STREAMABLE:
-            return M.MAV_RESULT_DENIED
+            return mavlink.MAV_RESULT_DENIED
         sched = self.schedulers[peer.link]
         if p2 == 0:
             sched.reset_to_default(mid)
@@ -355,12 +357,12 @@ class CommandHandler:
             sched.set_interval(mid, None)
         else:
             sched.set_interval(mid, p2 * 1e-6)
-        return M.MAV_RESULT_ACCEPTED
+        return mavlink.MAV_RESULT_ACCEPTED
 
 
 def _name(command: int) -> str:
     """COMPONENT_ARM_DISARM for 400 (the MAV_CMD name without its prefix, to fit a STATUSTEXT)."""
-    entry = M.enums["MAV_CMD"].get(command)
+    entry = mavlink.enums["MAV_CMD"].get(command)
     return entry.name.removeprefix("MAV_CMD_") if entry is not None else str(command)
 
 

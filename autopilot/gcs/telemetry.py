@@ -21,23 +21,22 @@ from octo_core.geodesy import LocalTangentPlane
 from octo_core.loop_stats import LoopStats
 from octo_core.state import euler_from_quaternion
 
-M = mavlink
-ID_SYS_STATUS = M.MAVLINK_MSG_ID_SYS_STATUS
-ID_GPS_RAW_INT = M.MAVLINK_MSG_ID_GPS_RAW_INT
-ID_ATTITUDE = M.MAVLINK_MSG_ID_ATTITUDE
-ID_ATTITUDE_QUATERNION = M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
-ID_LOCAL_POSITION_NED = M.MAVLINK_MSG_ID_LOCAL_POSITION_NED
-ID_GLOBAL_POSITION_INT = M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
-ID_SERVO_OUTPUT_RAW = M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW
-ID_MISSION_CURRENT = M.MAVLINK_MSG_ID_MISSION_CURRENT
-ID_POSITION_TARGET_LOCAL_NED = M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED
-ID_AUTOPILOT_VERSION = M.MAVLINK_MSG_ID_AUTOPILOT_VERSION
-ID_HOME_POSITION = M.MAVLINK_MSG_ID_HOME_POSITION
-ID_EXTENDED_SYS_STATE = M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
-ID_NAMED_VALUE_FLOAT = M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
-ID_DEBUG_FLOAT_ARRAY = M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY
-ID_ACTUATOR_OUTPUT_STATUS = M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS
-ID_HEARTBEAT = M.MAVLINK_MSG_ID_HEARTBEAT
+ID_SYS_STATUS = mavlink.MAVLINK_MSG_ID_SYS_STATUS
+ID_GPS_RAW_INT = mavlink.MAVLINK_MSG_ID_GPS_RAW_INT
+ID_ATTITUDE = mavlink.MAVLINK_MSG_ID_ATTITUDE
+ID_ATTITUDE_QUATERNION = mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
+ID_LOCAL_POSITION_NED = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+ID_GLOBAL_POSITION_INT = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+ID_SERVO_OUTPUT_RAW = mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW
+ID_MISSION_CURRENT = mavlink.MAVLINK_MSG_ID_MISSION_CURRENT
+ID_POSITION_TARGET_LOCAL_NED = mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED
+ID_AUTOPILOT_VERSION = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+ID_HOME_POSITION = mavlink.MAVLINK_MSG_ID_HOME_POSITION
+ID_EXTENDED_SYS_STATE = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
+ID_NAMED_VALUE_FLOAT = mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
+ID_DEBUG_FLOAT_ARRAY = mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY
+ID_ACTUATOR_OUTPUT_STATUS = mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS
+ID_HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 
 # The streams that carry one control tick (the flight-core time series), at the endpoint's rate.
 CONTROL_STREAMS = (ID_LOCAL_POSITION_NED, ID_ATTITUDE, ID_POSITION_TARGET_LOCAL_NED,
@@ -51,21 +50,23 @@ OTHER_STREAMS_HZ = {
 STREAMABLE = frozenset(CONTROL_STREAMS) | frozenset(OTHER_STREAMS_HZ)
 ON_REQUEST = STREAMABLE | {ID_AUTOPILOT_VERSION, ID_HEARTBEAT}
 
-CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-                | M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)  # all parameters REAL32: either encoding
-FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | M.FIRMWARE_VERSION_TYPE_DEV  # 0.1.0 dev
+CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT  # all parameters REAL32: either encoding
+                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
+FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | mavlink.FIRMWARE_VERSION_TYPE_DEV  # 0.1.0 dev
 
 DEBUG_ARRAY_NAME = "ABSMC"
 DEBUG_ARRAY_ID = 1
 DEBUG_ARRAY_LEN = 58  # DEBUG_FLOAT_ARRAY.data is float[58]
 
-_SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
-            | M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_AHRS)
-_CONTROL = (M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-            | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-            | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+_SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+            | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_AHRS)
+_CONTROL = (mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+            | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+            | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
 
 
 def loop_timing(stats: LoopStats) -> dict[str, float]:
@@ -134,18 +135,18 @@ class Telemetry:
         """The message(s) for an id (NAMED_VALUE_FLOAT gives several); None if it needs a tick not yet had."""
         c = self.commander
         if msg_id == ID_AUTOPILOT_VERSION:
-            return [M.MAVLink_autopilot_version_message(
+            return [mavlink.MAVLink_autopilot_version_message(
                 CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, bytes(8), bytes(8), bytes(8), 0, 0, self.sysid,
                 bytes(18))]
         if msg_id == ID_HOME_POSITION:
             lat, lon, alt = self.home
             t_us = 0 if snap is None else int(round(snap.t * 1e6))
-            return [M.MAVLink_home_position_message(lat, lon, alt, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
+            return [mavlink.MAVLink_home_position_message(lat, lon, alt, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
                                                     0.0, 0.0, 0.0, t_us)]
         if msg_id == ID_SYS_STATUS:
             return [self.sys_status()]
         if msg_id == ID_EXTENDED_SYS_STATE:
-            return [M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, c.landed_state())]
+            return [mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, c.landed_state())]
         if msg_id == ID_MISSION_CURRENT:
             return [c.mission_current()]
         if msg_id == ID_HEARTBEAT:
@@ -160,64 +161,65 @@ class Telemetry:
         """Sensors present/enabled/health (the state source stands in for IMU, mag and GPS) and pre-arm."""
         c = self.commander
         healthy = c.sensors_healthy()
-        present = _SENSORS | _CONTROL | M.MAV_SYS_STATUS_PREARM_CHECK
-        enabled = present if c.armed else present & ~M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+        present = _SENSORS | _CONTROL | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        enabled = present if c.armed else present & ~mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
         health = (_SENSORS | _CONTROL) if healthy else 0
         if not c.prearm_failures():
-            health |= M.MAV_SYS_STATUS_PREARM_CHECK
+            health |= mavlink.MAV_SYS_STATUS_PREARM_CHECK
         # No geofence (not present, not enabled), so none is breached: its health bit is set, as
         # ArduPilot sets it; with it clear MAVProxy announces "fence breach" on connecting.
-        health |= M.MAV_SYS_STATUS_GEOFENCE
-        return M.MAVLink_sys_status_message(present, enabled, health, 0, 65535, -1, -1, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+        health |= mavlink.MAV_SYS_STATUS_GEOFENCE
+        return mavlink.MAVLink_sys_status_message(present, enabled, health, 0, 65535, -1, -1, 0, 0, 0, 0, 0, 0, 0, 0, 0)
 
     def loop_values(self, snap: TickSnapshot | None) -> list[mavlink.MAVLink_message]:
         ms = 0 if snap is None else _ms(snap.t)
         values = dict(self.loop_stats()) if self.loop_stats is not None else {}
         if snap is not None:
             values["CTL_STAT"] = float(snap.status)
-        return [M.MAVLink_named_value_float_message(ms, name.encode(), float(v)) for name, v in values.items()]
+        return [mavlink.MAVLink_named_value_float_message(ms, name.encode(), float(v)) for name, v in values.items()]
 
     def _from_tick(self, msg_id: int, snap: TickSnapshot) -> mavlink.MAVLink_message:
         s, ref, out, L = snap.state, snap.reference, snap.out, self.layout
         ms, us = _ms(snap.t), int(round(snap.t * 1e6))
         if msg_id == ID_ATTITUDE:
             roll, pitch, yaw = euler_from_quaternion(s.quaternion)
-            return M.MAVLink_attitude_message(ms, roll, pitch, yaw, *map(float, s.body_rates))
+            return mavlink.MAVLink_attitude_message(ms, roll, pitch, yaw, *map(float, s.body_rates))
         if msg_id == ID_ATTITUDE_QUATERNION:
-            return M.MAVLink_attitude_quaternion_message(ms, *map(float, s.quaternion), *map(float, s.body_rates),
+            return mavlink.MAVLink_attitude_quaternion_message(ms, *map(float, s.quaternion), *map(float, s.body_rates),
                                                          [0.0, 0.0, 0.0, 0.0])
         if msg_id == ID_LOCAL_POSITION_NED:
-            return M.MAVLink_local_position_ned_message(ms, *map(float, s.position_ned), *map(float, s.velocity_ned))
+            return mavlink.MAVLink_local_position_ned_message(ms, *map(float, s.position_ned),
+                                                              *map(float, s.velocity_ned))
         if msg_id == ID_POSITION_TARGET_LOCAL_NED:
-            return M.MAVLink_position_target_local_ned_message(
-                ms, M.MAV_FRAME_LOCAL_NED, 0, *map(float, ref[0:9]), float(ref[9]), float(ref[10]))
+            return mavlink.MAVLink_position_target_local_ned_message(
+                ms, mavlink.MAV_FRAME_LOCAL_NED, 0, *map(float, ref[0:9]), float(ref[9]), float(ref[10]))
         if msg_id in (ID_GLOBAL_POSITION_INT, ID_GPS_RAW_INT):
             lat, lon, alt = self.ltp.ned_to_geodetic(s.position_ned)
             v = s.velocity_ned
             lat7, lon7, alt_mm = int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1e3))
             yaw_cdeg = int(round(math.degrees(euler_from_quaternion(s.quaternion)[2]) * 100)) % 36000
             if msg_id == ID_GLOBAL_POSITION_INT:
-                return M.MAVLink_global_position_int_message(
+                return mavlink.MAVLink_global_position_int_message(
                     ms, lat7, lon7, alt_mm, alt_mm - self.home[2], *(_i16(x * 100) for x in v), yaw_cdeg)
             speed = math.hypot(v[0], v[1])
             cog = int(round(math.degrees(math.atan2(v[1], v[0])) * 100)) % 36000 if speed > 0.05 else 65535
-            fix = M.GPS_FIX_TYPE_3D_FIX if self.commander.sensors_healthy() else M.GPS_FIX_TYPE_NO_FIX
-            return M.MAVLink_gps_raw_int_message(us, fix, lat7, lon7, alt_mm, 65535, 65535,
+            fix = mavlink.GPS_FIX_TYPE_3D_FIX if self.commander.sensors_healthy() else mavlink.GPS_FIX_TYPE_NO_FIX
+            return mavlink.MAVLink_gps_raw_int_message(us, fix, lat7, lon7, alt_mm, 65535, 65535,
                                                  min(int(round(speed * 100)), 65534), cog, 255)
         motors = out[L["motor"]] if self.commander.armed else np.zeros(self.n)
         if msg_id == ID_SERVO_OUTPUT_RAW:
             pwm = [int(round(1000 + 1000 * float(u))) for u in motors[:16]] + [0] * (16 - min(self.n, 16))
-            return M.MAVLink_servo_output_raw_message(us & 0xFFFFFFFF, 0, *pwm)
+            return mavlink.MAVLink_servo_output_raw_message(us & 0xFFFFFFFF, 0, *pwm)
         if msg_id == ID_ACTUATOR_OUTPUT_STATUS:
             thrusts = out[L["thrusts"]] if self.commander.armed else np.zeros(self.n)
             speeds = s.rotor_speeds if len(s.rotor_speeds) == self.n else np.zeros(self.n)
             values = np.concatenate((motors, thrusts, speeds))
             actuator = [float(x) for x in values[:32]] + [0.0] * (32 - min(len(values), 32))
-            return M.MAVLink_actuator_output_status_message(us, min(len(values), 32), actuator)
+            return mavlink.MAVLink_actuator_output_status_message(us, min(len(values), 32), actuator)
         if msg_id == ID_DEBUG_FLOAT_ARRAY:
             data = np.concatenate((out[L["sliding"]], out[L["gammas"]], out[L["errors"]], out[L["wrench"]]))
             floats = [float(x) for x in data] + [0.0] * (DEBUG_ARRAY_LEN - len(data))
-            return M.MAVLink_debug_float_array_message(us, DEBUG_ARRAY_NAME.encode(), DEBUG_ARRAY_ID, floats)
+            return mavlink.MAVLink_debug_float_array_message(us, DEBUG_ARRAY_NAME.encode(), DEBUG_ARRAY_ID, floats)
         raise ValueError(f"message {msg_id} is not built from a tick")
 
 

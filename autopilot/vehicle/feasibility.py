@@ -50,13 +50,12 @@ from autopilot.vehicle.mission import (
 from autopilot.vehicle.phases import FlightSettings, target_ned
 from octo_core.geodesy import LocalTangentPlane
 
-M = mavlink
-NO_POSITION = frozenset((M.MAV_CMD_DO_CHANGE_SPEED, M.MAV_CMD_NAV_RETURN_TO_LAUNCH))
-LANDINGS = frozenset((M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH))
+NO_POSITION = frozenset((mavlink.MAV_CMD_DO_CHANGE_SPEED, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH))
+LANDINGS = frozenset((mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH))
 HOME_ROW_M = 1.0  # item 0 within this of home's ground, in the AMSL frame: a ground station's home row
 
 
-ACCEPTED = Verdict(M.MAV_MISSION_ACCEPTED)
+ACCEPTED = Verdict(mavlink.MAV_MISSION_ACCEPTED)
 
 
 def check_mission(items: Sequence[MissionItem], ltp: LocalTangentPlane, settings: FlightSettings,
@@ -68,20 +67,20 @@ def check_mission(items: Sequence[MissionItem], ltp: LocalTangentPlane, settings
         if item.command in NO_POSITION:
             targets.append(None)
             continue
-        p = target_ned(item, ltp, origin, use_z=item.command != M.MAV_CMD_NAV_LAND)
+        p = target_ned(item, ltp, origin, use_z=item.command != mavlink.MAV_CMD_NAV_LAND)
         targets.append(p)
         if math.hypot(p[0], p[1]) > MAX_RANGE_M:
-            return Verdict(M.MAV_MISSION_INVALID_PARAM5_X, (f"Mission rejected: item {item.seq} out of range",))
+            return Verdict(mavlink.MAV_MISSION_INVALID_PARAM5_X, (f"Mission rejected: item {item.seq} out of range",))
         if -p[2] > MAX_ALTITUDE_M:
-            return Verdict(M.MAV_MISSION_INVALID_PARAM7, (f"Mission rejected: item {item.seq} out of range",))
+            return Verdict(mavlink.MAV_MISSION_INVALID_PARAM7, (f"Mission rejected: item {item.seq} out of range",))
         altitude = _altitude(item, ltp)
-        if item.command != M.MAV_CMD_NAV_LAND and altitude < 0.0:
-            return Verdict(M.MAV_MISSION_INVALID_PARAM7,
+        if item.command != mavlink.MAV_CMD_NAV_LAND and altitude < 0.0:
+            return Verdict(mavlink.MAV_MISSION_INVALID_PARAM7,
                            (f"Mission rejected: item {item.seq} below home ({altitude:.2f} m)",))
     limit = settings.first_waypoint_max_m
     p1 = next((p for p in targets if p is not None), None)
     if limit > 0.0 and p1 is not None and math.hypot(p1[0], p1[1]) >= limit:  # PX4: within means < limit
-        return Verdict(M.MAV_MISSION_INVALID_PARAM5_X,
+        return Verdict(mavlink.MAV_MISSION_INVALID_PARAM5_X,
                        (f"First waypoint too far away: {math.hypot(p1[0], p1[1]):.0f}m, {limit:.0f} max",))
     return _takeoff(items, targets, ltp, settings, first) if landed else ACCEPTED
 
@@ -100,16 +99,16 @@ def _altitude(item: MissionItem, ltp: LocalTangentPlane) -> float:
 def _takeoff(items: Sequence[MissionItem], targets: list[np.ndarray | None], ltp: LocalTangentPlane,
              settings: FlightSettings, first: int) -> Verdict:
     """From the ground, the first item flown (DO_CHANGE_SPEED aside) must leave it."""
-    flown = [i for i in range(first, len(items)) if items[i].command != M.MAV_CMD_DO_CHANGE_SPEED]
+    flown = [i for i in range(first, len(items)) if items[i].command != mavlink.MAV_CMD_DO_CHANGE_SPEED]
     if not flown:
         return ACCEPTED
     seq = flown[0]
     if (seq == 0 and _home_row(items[0], targets[0]) and len(flown) > 1
-            and items[flown[1]].command == M.MAV_CMD_NAV_TAKEOFF):
+            and items[flown[1]].command == mavlink.MAV_CMD_NAV_TAKEOFF):
         seq = flown[1]  # a home row, then a takeoff: item 0 is reached where it stands
     item = items[seq]
     if item.command in LANDINGS:
-        return Verdict(M.MAV_MISSION_INVALID, ("Mission rejected: starts with landing",))
+        return Verdict(mavlink.MAV_MISSION_INVALID, ("Mission rejected: starts with landing",))
     needed = _acceptance(item, settings) + TAKEOFF_HEIGHT_M  # reached only once the takeoff is detected
     altitude = _altitude(item, ltp)
     altitude = 0.0 if math.isnan(altitude) else altitude  # unset: where it is, on the ground
@@ -119,13 +118,13 @@ def _takeoff(items: Sequence[MissionItem], targets: list[np.ndarray | None], ltp
              f"First item must climb to {needed:.2f} m: add NAV_TAKEOFF"]
     if seq == 0 and _home_row(item, targets[0]):
         texts.append("Item 0 is a home row? Use --flavour mavproxy")
-    return Verdict(M.MAV_MISSION_INVALID_PARAM7, tuple(texts))
+    return Verdict(mavlink.MAV_MISSION_INVALID_PARAM7, tuple(texts))
 
 
 def _acceptance(item: MissionItem, settings: FlightSettings) -> float:
     """The item's acceptance radius: NAV_WAYPOINT p2 when positive, else MIS_ACC_RAD."""
     p2 = item.param2
-    if item.command == M.MAV_CMD_NAV_WAYPOINT and math.isfinite(p2) and p2 > 0.0:
+    if item.command == mavlink.MAV_CMD_NAV_WAYPOINT and math.isfinite(p2) and p2 > 0.0:
         return p2
     return settings.acceptance_radius
 
@@ -133,5 +132,5 @@ def _acceptance(item: MissionItem, settings: FlightSettings) -> float:
 def _home_row(item: MissionItem, p: np.ndarray | None) -> bool:
     """A NAV_WAYPOINT at home's ground in the AMSL frame: the home line of a WPL file (ArduPilot's
     convention) that MAVProxy's `wp load` uploads as item 0."""
-    return (item.command == M.MAV_CMD_NAV_WAYPOINT and item.frame in GLOBAL_AMSL_FRAMES and p is not None
+    return (item.command == mavlink.MAV_CMD_NAV_WAYPOINT and item.frame in GLOBAL_AMSL_FRAMES and p is not None
             and float(np.linalg.norm(p[0:3])) <= HOME_ROW_M)
