@@ -1,4 +1,5 @@
-"""The body(FRD) → NED rotation of a unit quaternion [w, x, y, z], written once for every side.
+"""The body(FRD) → NED rotation of a unit quaternion [w, x, y, z] and its ZYX Euler angles,
+written once for every side.
 
 R(q) is the paper's R_t (eq. 11; docs/DESIGN.md "Frames and state"). `rotation_elements`
 is the one definition: the plant's kernels compile it (`rotation_matrix`), and Python
@@ -9,6 +10,7 @@ of a flight's first exchange. Both give the same bits (tests/test_frames.py).
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -60,3 +62,18 @@ def ned_to_body(q: Sequence[float], v: Sequence[float]) -> tuple[float, float, f
     return (r00 * vx + r10 * vy + r20 * vz,
             r01 * vx + r11 * vy + r21 * vz,
             r02 * vx + r12 * vy + r22 * vz)
+
+
+@kernel
+def euler_elements(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """ZYX Euler angles (roll φ, pitch θ, yaw ψ) of a unit quaternion [w, x, y, z] (eq. 11's angles).
+
+    Pitch is clipped to ±90° where rounding puts the sine just outside [-1, 1]. The
+    controller's and the plant's kernels compile it; `octo_core.state` runs it interpreted."""
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+euler_of = getattr(euler_elements, "py_func", euler_elements)  # interpreted, for Python callers

@@ -10,15 +10,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from octo_core.frames import euler_of
+
 
 def euler_from_quaternion(q: np.ndarray) -> np.ndarray:
     """ZYX Euler angles [roll, pitch, yaw] from a body→NED quaternion [w, x, y, z]."""
-    w, x, y, z = (float(v) for v in q)
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    sp = max(-1.0, min(1.0, 2.0 * (w * y - z * x)))
-    pitch = math.asin(sp)
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return np.array([roll, pitch, yaw])
+    return np.array(euler_of(*(float(v) for v in q)))
 
 
 def euler_from_quaternions(q: np.ndarray) -> np.ndarray:

@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from octo_core.frames import rotation_matrix
+from octo_core.frames import euler_elements, rotation_matrix
 from octo_core.jit import kernel
 
 STATE_POS = 0
@@ -157,8 +157,7 @@ def rk4_step(x: np.ndarray, omega_cmd: np.ndarray, p: np.ndarray, geom: np.ndarr
 @kernel
 def _level_keep_yaw(x: np.ndarray) -> None:
     """Set roll and pitch to zero, keep yaw (a vehicle standing on its landing gear)."""
-    w, qx, qy, qz = x[6], x[7], x[8], x[9]
-    yaw = math.atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    yaw = euler_elements(x[6], x[7], x[8], x[9])[2]
     x[6] = math.cos(0.5 * yaw)
     x[7] = 0.0
     x[8] = 0.0

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from octo_core.airframe import load_airframe
-from octo_core.frames import body_to_ned, ned_to_body, rotation_array, rotation_matrix
-from octo_core.state import quaternion_from_euler
+from octo_core.frames import body_to_ned, euler_elements, euler_of, ned_to_body, rotation_array, rotation_matrix
+from octo_core.state import euler_from_quaternions, quaternion_from_euler
 from sitl.dynamics import STATE_QUAT, STATE_ROTORS, STATE_VEL, derivative
 from sitl.plant import Plant
 
@@ -73,3 +73,15 @@ def test_the_plant_kernel_rotates_its_thrust_with_the_shared_rotation() -> None:
     thrust = plant.airframe.thrust_coefficient * float(np.sum(omega ** 2))  # ideal: every rotor k w^2
     expected = np.array([0.0, 0.0, plant.airframe.gravity]) - thrust / plant.airframe.mass_kg * rotation_array(q)[:, 2]
     np.testing.assert_allclose(dx[STATE_VEL:STATE_VEL + 3], expected, rtol=1e-12, atol=1e-12)
+
+
+def test_euler_angles_invert_the_rotation_compiled_and_interpreted_alike() -> None:
+    """euler_elements(q) gives back the ZYX angles q was built from; the kernel and Python agree bit for bit."""
+    rng = np.random.default_rng(3)
+    for roll, pitch, yaw in zip(rng.uniform(-3.1, 3.1, 50), rng.uniform(-1.5, 1.5, 50), rng.uniform(-3.1, 3.1, 50)):
+        q = quaternion_from_euler(np.array([roll, pitch, yaw]))
+        assert np.allclose(euler_of(*q), (roll, pitch, yaw), atol=1e-12)
+        assert euler_elements(*q) == euler_of(*q)
+    q = random_quaternions(200)
+    assert np.allclose(np.array([euler_of(*row) for row in q]), euler_from_quaternions(q), rtol=0, atol=1e-14)
+    assert euler_of(math.sqrt(0.5), 0.0, math.sqrt(0.5) * (1 + 1e-15), 0.0)[1] == pytest.approx(math.pi / 2)  # clipped

@@ -61,6 +61,7 @@ from autopilot.control.gains import (
 )
 from autopilot.control.references import Reference
 from octo_core.airframe import Airframe
+from octo_core.frames import euler_elements
 from octo_core.jit import kernel
 from octo_core.state import VehicleState
 
@@ -181,9 +182,7 @@ def absmc_step(meas: np.ndarray, ref_in: np.ndarray, dt: float, gains: np.ndarra
     qw, qx, qy, qz = meas[6], meas[7], meas[8], meas[9]
     qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
     qw, qx, qy, qz = qw / qn, qx / qn, qy / qn, qz / qn
-    phi = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
-    theta = math.asin(min(max(2.0 * (qw * qy - qz * qx), -1.0), 1.0))
-    psi = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    phi, theta, psi = euler_elements(qw, qx, qy, qz)
     p_, q_, r_ = meas[10], meas[11], meas[12]
     sph, cph = math.sin(phi), math.cos(phi)
     sth, cth = math.sin(theta), math.cos(theta)
