@@ -5,8 +5,8 @@ until the simulator is up, HEARTBEAT first; UDP and serial too), turns what it r
 into the controller's NED state about home (autopilot.sim_link), runs the ABSMC at a fixed
 rate (default 500 Hz) in lockstep or real time (autopilot.sim_link_loop) and answers with
 HIL_ACTUATOR_CONTROLS. Ground stations fly it over the GCS link (autopilot.gcs,
-docs/GCS_LINK.md): UDP 18570 → 14550 and 14580 → 14540 as PX4 SITL, `--instance N` adds N
-to every port and makes the system id 1 + N, `--gcs` replaces the endpoints. `--demo
+docs/GCS_LINK.md): UDP 18570 → 14550 and 14580 → 14540 as PX4 SITL, `--instance N` takes
+instance N's ports (octo_core.ports) and makes the system id 1 + N, `--gcs` replaces the endpoints. `--demo
 step|circle` instead arms the vehicle and flies the paper's case from its first state on,
 without the GCS link. Loop statistics are printed on exit and on SIGUSR1.
 """
@@ -22,7 +22,7 @@ from pathlib import Path
 from autopilot.control.absmc import AbsmcController
 from autopilot.control.gains import PRESETS
 from autopilot.control.references import paper_case
-from autopilot.gcs.link import MAX_INSTANCE, EndpointConfig, GcsLink, default_endpoints
+from autopilot.gcs.link import EndpointConfig, GcsLink, default_endpoints
 from autopilot.gcs.link import parse_endpoint as parse_gcs_endpoint
 from autopilot.gcs.telemetry import loop_timing
 from autopilot.sim_link import StateDecoder
@@ -30,12 +30,13 @@ from autopilot.sim_link_loop import FlightLoop, LinkRunner, LockstepRunner, Real
 from autopilot.vehicle.commander import Commander
 from octo_core.airframe import AirframeError, load_airframe
 from octo_core.geodesy import DEFAULT_HOME, LocalTangentPlane, parse_home
+from octo_core.ports import MAX_INSTANCE, SIM_PORT
 from octo_core.sim_link_messages import AUTOPILOT_COMPID, AUTOPILOT_SYSID
 from octo_core.timeseries import write_csv
 from octo_core.transport import MavlinkPort, open_link, parse_endpoint, pin_to_cpu
 
 PROG = "octo-autopilot"
-DEFAULT_SIM = "tcp:127.0.0.1:4560"
+DEFAULT_SIM = f"tcp:127.0.0.1:{SIM_PORT}"
 DEMOS = ("step", "circle")
 
 
@@ -56,8 +57,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "replaces the default pair udp:127.0.0.1:18570:127.0.0.1:14550:10 and "
                         "udp:127.0.0.1:14580:127.0.0.1:14540:50")
     p.add_argument("--instance", type=int, default=0, metavar="N",
-                   help="add N to the default GCS ports but the ground stations' 14550, and use system id "
-                        "1 + N, as PX4 SITL instances do (default: %(default)s)")
+                   help="use instance N's GCS ports (PX4 SITL's + N for 0..9, docs/GCS_LINK.md; every instance "
+                        "sends to the ground stations' 14550) and system id 1 + N (default: %(default)s)")
     p.add_argument("--no-gcs", dest="gcs_link", action="store_false",
                    help="no GCS link (the vehicle then stays disarmed unless --demo; default: the GCS link is on)")
     p.add_argument("--duration", type=float, default=None, metavar="S",

@@ -27,6 +27,8 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from octo_core.ports import StackPorts
+
 OCTO_SIM = [sys.executable, "-m", "gcs_tools.orchestrator.sim_cli"]  # octo-sim, from this interpreter
 
 FLIGHT_BOUND_S = 180.0
@@ -86,11 +88,13 @@ def main() -> int:
         files.append(path)
     up = subprocess.Popen([*OCTO_SIM, "up", "--instance", str(args.instance),
                            "--speed", "max", "--no-bridge"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    watcher = Watcher(14540 + args.instance)
+    ports = StackPorts.for_instance(args.instance)
+    watcher = Watcher(ports.api_remote)
     watcher.start()
     mav_log = tmp / "mavproxy.log"
     with mav_log.open("w") as log:
-        mp = subprocess.Popen([args.mavproxy, "--master=udpin:127.0.0.1:14550", f"--target-system={1 + args.instance}",
+        mp = subprocess.Popen([args.mavproxy, f"--master=udpin:127.0.0.1:{ports.gcs_remote}",
+                               f"--target-system={1 + args.instance}",
                                "--default-modules=wp,mode,arm,cmdlong,param,signing,log"],
                               stdin=subprocess.PIPE, stdout=log, stderr=subprocess.STDOUT, text=True, cwd=tmp)
 

@@ -16,6 +16,7 @@ import sys
 import time
 
 from gcs_tools.udp_listen import udp_messages
+from octo_core.ports import StackPorts
 
 SETTLE_S = 5.0
 UP_BOUND_S = 180.0
@@ -29,7 +30,7 @@ def measure(speed: str, seconds: float, instance: int) -> float | None:
     stamps: list[tuple[float, float]] = []
     try:
         first: float | None = None
-        for m in udp_messages(14540 + instance, UP_BOUND_S + seconds):
+        for m in udp_messages(StackPorts.for_instance(instance).api_remote, UP_BOUND_S + seconds):
             now = time.monotonic()
             if m is not None and m.get_type() == "ATTITUDE":
                 first = now if first is None else first

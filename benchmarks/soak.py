@@ -4,7 +4,7 @@ after the first simulated minute.
 
 Starts `octo-sim up --instance I` (plus --up-args, e.g. "--speed max" where that exists; by
 default the stack's own pacing), reads the simulated time from the autopilot's ATTITUDE on
-the API port (14540 + I; released while `octo-gcs fly circle --instance I` runs there),
+the API port (instance I's, octo_core.ports; released while `octo-gcs fly circle --instance I` runs there),
 flies the circle at the first simulated minute and every --every-min after, and samples
 VmRSS (/proc/PID/status) of the stack's process and all its descendants every --sample-s
 of wall time. Prints progress, a table (RSS after the first minute, max, end) and writes
@@ -29,8 +29,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from gcs_tools.orchestrator.stack import StackPorts  # noqa: E402
 from gcs_tools.udp_listen import udp_messages  # noqa: E402
+from octo_core.ports import StackPorts  # noqa: E402
 
 BASELINE_SIM_S = 60.0  # the target's "after the first minute"
 START_TIMEOUT_S = 180.0  # wall: until the first ATTITUDE (cold numba cache included)

@@ -54,6 +54,7 @@ from gcs_tools.vehicle import (
 from gcs_tools.zenoh_bridge import TelemetryBridge, open_session, request_streams, run_bridge, zenoh_config
 from octo_core.airframe import AirframeError, load_airframe
 from octo_core.geodesy import DEFAULT_HOME, Home, parse_home
+from octo_core.ports import MAX_INSTANCE, instance_port
 
 PROG = "octo-gcs"
 DEFAULT_FLY_TIMEOUT_S = 300.0
@@ -94,7 +95,7 @@ def _number(kind: type, ok: Callable[[Any], bool], want: str) -> Callable[[str],
 _positive = _number(float, lambda v: v > 0, "a positive number")
 _non_negative = _number(float, lambda v: v >= 0, "a number >= 0")
 _finite = _number(float, lambda v: True, "a number")
-_instance = _number(int, lambda v: 0 <= v < 1000, "an integer in 0..999")
+_instance = _number(int, lambda v: 0 <= v <= MAX_INSTANCE, f"an integer in 0..{MAX_INSTANCE}")
 _sysid = _number(int, lambda v: 1 <= v <= 255, "a system id in 1..255")
 
 
@@ -115,9 +116,9 @@ def _mavlink_options() -> argparse.ArgumentParser:
                         "or a serial device; the autopilot's API endpoint sends to 14540, its ground-station "
                         "endpoint to 14550 (default: %(default)s)")
     g.add_argument("--instance", metavar="N", type=_instance, default=0,
-                   help="autopilot instance N: adds N to the --connect port, as PX4 SITL's API ports are "
-                        "offset (the ground stations' 14550 is every instance's: there, pick one with --sysid) "
-                        "(default: %(default)s)")
+                   help="autopilot instance N: the --connect port becomes instance N's port of the same role "
+                        "(PX4 SITL's + N for 0..9, docs/GCS_LINK.md; the ground stations' 14550 is every "
+                        "instance's: there, pick one with --sysid) (default: %(default)s)")
     g.add_argument("--sysid", metavar="ID", type=_sysid, default=None,
                    help="the vehicle's MAVLink system id (default: the first autopilot heard)")
     g.add_argument("--source-sysid", metavar="ID", type=_sysid, default=SCRIPT_SYSTEM_ID,
@@ -370,8 +371,11 @@ def _add_verbs(sub: Any, mav: argparse.ArgumentParser) -> None:
 # --- helpers ----------------------------------------------------------------------------------
 
 def _connect_string(args: argparse.Namespace) -> str:
+    """--connect as --instance says: its port moved to instance N's port of the same role (octo_core.ports)."""
+    port = args.connect.rpartition(":")[2]
+    offset = instance_port(int(port), args.instance) - int(port) if port.isdigit() else args.instance
     try:
-        return with_instance(args.connect, args.instance)
+        return with_instance(args.connect, offset)
     except ValueError as exc:
         raise CliError(str(exc)) from None
 

@@ -37,8 +37,9 @@ if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # mavutil was imported befor
 from gcs_tools.missions import MissionItem, command_name, numbered  # noqa: E402
 from gcs_tools.param_files import float32, value_text  # noqa: E402
 from gcs_tools.telemetry_schema import PX4_MAIN_AUTO, PX4_SUB_MISSION, enum_name, mode_name  # noqa: E402
+from octo_core.ports import API_REMOTE_PORT  # noqa: E402
 
-DEFAULT_CONNECT = "udpin:127.0.0.1:14540"  # the autopilot's API endpoint (PX4 SITL style)
+DEFAULT_CONNECT = f"udpin:127.0.0.1:{API_REMOTE_PORT}"  # the autopilot's API endpoint (PX4 SITL style)
 SCRIPT_SYSTEM_ID = 245  # MAVSDK's id for a ground script; ground stations use 255
 GCS_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER  # 190
 AUTOPILOT_COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1

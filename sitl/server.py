@@ -89,6 +89,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from octo_core.airframe import Airframe, AirframeError, load_airframe
 from octo_core.geodesy import DEFAULT_HOME, Home, LocalTangentPlane, parse_home
 from octo_core.loop_stats import RowBuffer
+from octo_core.ports import SIM_PORT
 from octo_core.sim_link_messages import (
     MSG_ID_ESC_STATUS,
     MSG_ID_HIL_GPS,
@@ -107,7 +108,7 @@ from sitl.pacing import LockstepPacer, format_speed, parse_speed
 from sitl.sensors import BARO_RATE_HZ, GPS_RATE_HZ, MAG_RATE_HZ, SensorModel
 
 PROG = "octo-sitl"
-DEFAULT_LISTEN = "tcpin:127.0.0.1:4560"
+DEFAULT_LISTEN = f"tcpin:127.0.0.1:{SIM_PORT}"
 PROFILES = ("ideal", "realistic")
 HEARTBEAT_PERIOD_S = 1.0
 PROBLEM_CHECK_S = 0.5  # how often the status line looks for moved problem counters

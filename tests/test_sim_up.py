@@ -12,7 +12,7 @@ import time
 import pytest
 
 from gcs_tools.orchestrator.launcher import port_free
-from gcs_tools.orchestrator.stack import StackPorts
+from octo_core.ports import StackPorts
 
 OCTO_SIM = [sys.executable, "-m", "gcs_tools.orchestrator.sim_cli"]  # octo-sim, from this interpreter
 
@@ -90,7 +90,7 @@ def test_ctrl_c_stops_every_child_and_frees_every_port() -> None:
         text = read_until(proc, r"Ctrl-C stops everything", 60)
         pids = pids_of(text)
         assert set(pids) == {"octo-sitl", "octo-autopilot"}
-        assert f"udpin://0.0.0.0:{14540 + INSTANCE}" in text
+        assert f"udpin://0.0.0.0:{ports.api_remote}" in text
         time.sleep(1.0)
         proc.send_signal(signal.SIGINT)
         finish(proc)

@@ -2,9 +2,9 @@
 
 Endpoints as PX4 SITL has them: the autopilot binds 127.0.0.1:18570 and sends to :14550
 (ground stations, control streams at 10 Hz), binds :14580 and sends to :14540 (APIs such as
-MAVSDK, control streams at 50 Hz); `--instance N` adds N to three of them: every instance
-sends to the ground stations' 14550, so one QGroundControl sees every vehicle (PX4 does the
-same; the system ids tell them apart). Each endpoint
+MAVSDK, control streams at 50 Hz); `--instance N` takes instance N's ports (octo_core.ports):
+every instance sends to the ground stations' 14550, so one QGroundControl sees every vehicle
+(PX4 does the same; the system ids tell them apart). Each endpoint
 sends to the default remote until someone talks to it, then to the source address of the
 last packet received (so a client on any port is answered).
 
@@ -35,13 +35,12 @@ from autopilot.gcs.telemetry import CONTROL_STREAMS, StreamScheduler, Telemetry,
 from autopilot.vehicle.commander import Commander
 from autopilot.vehicle.feasibility import check_mission
 from autopilot.vehicle.modes import base_mode
+from octo_core.ports import StackPorts
 from octo_core.sim_link_messages import encode, new_codec
 from octo_core.transport import report_dropped
 
-GCS_BIND_PORT, GCS_REMOTE_PORT, GCS_RATE_HZ = 18570, 14550, 10.0
-API_BIND_PORT, API_REMOTE_PORT, API_RATE_HZ = 14580, 14540, 50.0
+GCS_RATE_HZ, API_RATE_HZ = 10.0, 50.0  # control streams of the ground stations' and the APIs' endpoints
 HEARTBEAT_PERIOD_S = 1.0
-MAX_INSTANCE = 200  # --instance N: system id 1 + N, every port + N but the ground stations' 14550
 MAX_DATAGRAMS_PER_POLL = 64
 MAX_DATAGRAM = 1472  # bytes: one Ethernet MTU of UDP payload
 BURST = 20
@@ -67,10 +66,10 @@ class EndpointConfig:
 
 
 def default_endpoints(instance: int = 0, host: str = "127.0.0.1") -> list[EndpointConfig]:
-    """PX4 SITL's pair, offset by the instance number but for the ground stations' 14550."""
-    n = instance
-    return [EndpointConfig(host, GCS_BIND_PORT + n, host, GCS_REMOTE_PORT, GCS_RATE_HZ),
-            EndpointConfig(host, API_BIND_PORT + n, host, API_REMOTE_PORT + n, API_RATE_HZ)]
+    """PX4 SITL's pair of the instance's ports (octo_core.ports): ground stations, then APIs."""
+    p = StackPorts.for_instance(instance)
+    return [EndpointConfig(host, p.gcs_bind, host, p.gcs_remote, GCS_RATE_HZ),
+            EndpointConfig(host, p.api_bind, host, p.api_remote, API_RATE_HZ)]
 
 
 def parse_endpoint(text: str) -> EndpointConfig:

@@ -15,11 +15,9 @@ import numpy as np
 from autopilot.control.absmc import AbsmcController
 from autopilot.control.references import Trajectory, paper_case, sample_trajectory
 from octo_core.airframe import Airframe, load_airframe
+from octo_core.cases import PAPER_CASES, default_duration
 from octo_core.state import euler_from_quaternions
 from sitl.plant import Plant
-
-CASES = ("step", "circle")
-DEFAULT_DURATION_S = {"step": 20.0, "circle": 40.0}
 
 
 @dataclass
@@ -39,7 +37,7 @@ class RunConfig:
     airframe_path: str | None = None
 
     def resolved_duration(self) -> float:
-        return DEFAULT_DURATION_S[self.case] if self.duration is None else float(self.duration)
+        return default_duration(self.case) if self.duration is None else float(self.duration)
 
     def physics_steps_per_control(self) -> int:
         """Physics steps per control period; the two rates must divide evenly."""
@@ -73,8 +71,8 @@ def _warm_up(airframe: Airframe, cfg: RunConfig) -> None:
 def run_in_process(cfg: RunConfig, progress: Callable[[float, float], None] | None = None,
                    trajectory: Trajectory | None = None) -> RunResult:
     """Fly `cfg.case` with plant and controller in this process; returns the time series."""
-    if cfg.case not in CASES:
-        raise ValueError(f"unknown case {cfg.case!r}; choose from {CASES}")
+    if cfg.case not in PAPER_CASES:
+        raise ValueError(f"unknown case {cfg.case!r}; choose from {PAPER_CASES}")
     airframe = load_airframe(cfg.airframe_path)
     if airframe.n_rotors != 8:
         raise ValueError(f"{airframe.source}: the time-series format needs 8 rotors, this airframe "

@@ -65,13 +65,26 @@ def interrupt_on_sigterm() -> None:
         signal.signal(signal.SIGTERM, interrupt)
 
 
+@dataclass(frozen=True)
+class Readiness:
+    """A child's handshake: what it does once ready (said in a failure) and how to see it."""
+
+    what: str  # e.g. "accepting on port 4560"
+    check: Callable[[], bool]
+
+
+def accepting(port: int, host: str = "127.0.0.1") -> Readiness:
+    """Ready when something accepts TCP connections on host:port."""
+    return Readiness(f"accepting on port {port}", lambda: port_open(port, host))
+
+
 @dataclass
 class ChildSpec:
-    """A child process: a name for people and the command line."""
+    """A child process: its role's name (for people, and to find it) and the command line."""
 
     name: str
     argv: Sequence[str]
-    ready_tcp_port: int | None = None  # started when something accepts on 127.0.0.1:port
+    ready: Readiness | None = None  # start() returns once this holds
     env: dict[str, str] | None = None
     on_line: Callable[[str], None] | None = None  # called with each line the child prints
 
@@ -149,23 +162,29 @@ class Stack:
                     self.echo.flush()
 
     def start(self, spec: ChildSpec, ready_timeout_s: float = READY_TIMEOUT_S) -> Child:
-        """Start a child; with `ready_tcp_port`, wait (bounded) until it accepts connections."""
+        """Start a child; with `ready`, wait (bounded) until its handshake holds."""
         with signals_held():  # an interrupt waits until the child is recorded (and so will be stopped)
             child = Child(spec, self._spawn(spec))
             child.reader = threading.Thread(target=self._read, args=(child,), daemon=True,
                                             name=f"read-{spec.name}")
             child.reader.start()
             self.children.append(child)
-        if spec.ready_tcp_port is not None:
+        if spec.ready is not None:
             deadline = time.monotonic() + ready_timeout_s
-            while not port_open(spec.ready_tcp_port):
+            while not spec.ready.check():
                 if not child.alive():
                     raise self.failure(child, "exited before it was ready")
                 if time.monotonic() > deadline:
-                    raise self.failure(child, f"not accepting on port {spec.ready_tcp_port} "
-                                               f"after {ready_timeout_s:g} s")
+                    raise self.failure(child, f"not {spec.ready.what} after {ready_timeout_s:g} s")
                 time.sleep(0.05)
         return child
+
+    def child(self, name: str) -> Child:
+        """The child started under this role's name (KeyError if none was)."""
+        for child in self.children:
+            if child.name == name:
+                return child
+        raise KeyError(name)
 
     def _spawn(self, spec: ChildSpec) -> subprocess.Popen:
         """Popen the child into the stack's process group (a new group for the first child, or

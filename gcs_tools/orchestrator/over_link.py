@@ -8,26 +8,38 @@ that names the process and quotes its last lines; both are always stopped.
 """
 from __future__ import annotations
 
-import re
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 
+from gcs_tools.orchestrator.children import AUTOPILOT, SITL, AutopilotCommand, SitlCommand, flight_timing, status_time
 from gcs_tools.orchestrator.inprocess import RunConfig, RunResult
-from gcs_tools.orchestrator.launcher import ChildFailed, ChildSpec, Stack, free_tcp_port
+from gcs_tools.orchestrator.launcher import ChildFailed, ChildSpec, Stack, accepting, free_tcp_port
 from gcs_tools.orchestrator.stack import LockstepPlacement, lockstep_placement
 from octo_core.airframe import load_airframe
 from octo_core.timeseries import read_csv
 
-STATUS_TIME = re.compile(r"\bt=([0-9.]+) s\b")
-FLEW = re.compile(r"flew ([0-9.]+) s at ([0-9.]+)x real time")
 MIN_LOCKSTEP_RTF = 1.0  # a flight slower than real time in lockstep is a hang, not a flight
 START_BOUND_S = 60.0    # process start, kernel loading, connection
+PROGRESS_STATUS_INTERVAL_S = 1.0  # octo-sitl's status line, which carries the progress here
 
 
-def _cli(module: str) -> list[str]:
-    return [sys.executable, "-m", module]
+def link_commands(cfg: RunConfig, port: int, out_dir: Path, realtime: bool,
+                  placement: LockstepPlacement) -> tuple[SitlCommand, AutopilotCommand]:
+    """The two processes of the flight: the plant listening on `port`, the autopilot flying the case."""
+    if realtime:
+        placement = LockstepPlacement(None, None, 0.0)  # wherever the OS puts them
+    sitl = SitlCommand(
+        listen=f"tcpin:127.0.0.1:{port}", profile=cfg.profile, seed=cfg.seed, mass_scale=cfg.mass_scale,
+        airframe=cfg.airframe_path, rate_hz=cfg.plant_rate_hz, sensor_rate_hz=cfg.control_rate_hz,
+        status_interval_s=PROGRESS_STATUS_INTERVAL_S, realtime=realtime, log=str(out_dir / "plant.csv"),
+        cpu=placement.sitl_cpu, spin_us=placement.spin_us)
+    autopilot = AutopilotCommand(
+        sim=f"tcp:127.0.0.1:{port}", demo=cfg.case, duration_s=cfg.resolved_duration(),
+        rate_hz=cfg.control_rate_hz, gains=cfg.gains, adapt=cfg.adapt, epsilon=cfg.epsilon,
+        airframe=cfg.airframe_path, realtime=realtime, log=str(out_dir / "timeseries.csv"), connect_timeout_s=30.0,
+        cpu=placement.autopilot_cpu, spin_us=placement.spin_us)
+    return sitl, autopilot
 
 
 def run_over_link(cfg: RunConfig, out_dir: Path, progress: Callable[[float, float], None] | None = None,
@@ -38,42 +50,25 @@ def run_over_link(cfg: RunConfig, out_dir: Path, progress: Callable[[float, floa
     in real time wherever the OS puts them."""
     airframe = load_airframe(cfg.airframe_path)
     duration = cfg.resolved_duration()
-    sensor_rate = cfg.control_rate_hz
     cfg.physics_steps_per_control()  # same divisibility rule as in-process
     out_dir.mkdir(parents=True, exist_ok=True)
     ts_path, plant_path = out_dir / "timeseries.csv", out_dir / "plant.csv"
     for stale in (ts_path, plant_path):
         stale.unlink(missing_ok=True)
     port = free_tcp_port()
-    common = [*(["--airframe", cfg.airframe_path] if cfg.airframe_path else [])]
-    if placement is None:
-        placement = lockstep_placement()
-    sitl_place, autopilot_place = ([], []) if realtime else (placement.sitl_args(), placement.autopilot_args())
-    mode = ["--realtime"] if realtime else []
+    sitl, autopilot = link_commands(cfg, port, out_dir, realtime, placement or lockstep_placement())
 
     def on_sitl_line(line: str) -> None:
-        m = STATUS_TIME.search(line)
-        if m and progress is not None:
-            progress(min(float(m.group(1)), duration), duration)
-
-    sitl = ChildSpec("octo-sitl", [
-        *_cli("sitl.server"), "--listen", f"tcpin:127.0.0.1:{port}", "--profile", cfg.profile,
-        "--seed", str(cfg.seed), "--mass-scale", repr(cfg.mass_scale), "--rate", repr(cfg.plant_rate_hz),
-        "--sensor-rate", repr(sensor_rate), "--log", str(plant_path), "--status-interval", "1",
-        *common, *sitl_place, *mode], ready_tcp_port=port, on_line=on_sitl_line)
-    autopilot = ChildSpec("octo-autopilot", [
-        *_cli("autopilot.main"), "--sim", f"tcp:127.0.0.1:{port}", "--demo", cfg.case,
-        "--duration", repr(duration), "--rate", repr(cfg.control_rate_hz), "--gains", cfg.gains,
-        *(["--no-adapt"] if not cfg.adapt else []),
-        *(["--epsilon", repr(cfg.epsilon)] if cfg.epsilon is not None else []),
-        "--log", str(ts_path), "--connect-timeout", "30", *common, *autopilot_place, *mode])
+        t = status_time(line)
+        if t is not None and progress is not None:
+            progress(min(t, duration), duration)
 
     bound = START_BOUND_S + duration / (1.0 if realtime else MIN_LOCKSTEP_RTF) * (1.5 if realtime else 1.0)
     stack = Stack(echo=None)
     try:
-        stack.start(sitl)
+        stack.start(ChildSpec(SITL, sitl.argv(), ready=accepting(port), on_line=on_sitl_line))
         wall0 = time.perf_counter()
-        ap = stack.start(autopilot)
+        ap = stack.start(ChildSpec(AUTOPILOT, autopilot.argv()))
         stack.wait_exit(ap, bound, f"the {duration:g} s flight")
         wall = time.perf_counter() - wall0
         if ap.proc.returncode != 0:
@@ -82,10 +77,9 @@ def run_over_link(cfg: RunConfig, out_dir: Path, progress: Callable[[float, floa
         stack.stop()
     # The autopilot times its own flight loop (from the first state to the last answer),
     # which leaves out process start-up and kernel loading; prefer it when it said so.
-    for line in ap.tail:
-        m = FLEW.search(line)
-        if m and float(m.group(2)) > 0:
-            wall = float(m.group(1)) / float(m.group(2))
+    timing = flight_timing(ap.tail)
+    if timing is not None and timing.real_time_factor > 0:
+        wall = timing.sim_s / timing.real_time_factor
     if not ts_path.exists():
         raise ChildFailed(f"octo-autopilot exited without writing {ts_path}")
     if progress is not None:

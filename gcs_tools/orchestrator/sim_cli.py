@@ -23,15 +23,15 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from autopilot.control.gains import PRESETS
-from autopilot.gcs.link import MAX_INSTANCE
 from gcs_tools.runs.figures import make_figures
 from gcs_tools.runs.metrics import CHANNELS, compute_metrics, write_metrics
 from octo_core.airframe import AirframeError, load_airframe
+from octo_core.cases import DEFAULT_DURATION_S, PAPER_CASES, default_duration
+from octo_core.ports import MAX_INSTANCE
 from octo_core.timeseries import read_csv, write_csv
 
 PROG = "octo-sim"
-CASES = ("step", "circle")
-DEFAULT_DURATION_S = {"step": 20.0, "circle": 40.0}
+DURATIONS_TEXT = ", ".join(f"{seconds:g} for {case}" for case, seconds in DEFAULT_DURATION_S.items())
 PROGRESS_INTERVAL_S = 0.2
 LOG_PROGRESS_INTERVAL_S = 5.0
 
@@ -94,7 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
         "demo", help="fly the paper's Case 1 (step) or Case 2 (circle)",
         description="Fly the paper's Case 1 (step) or Case 2 (circle); write timeseries.csv, "
                     "metrics.json and figures into --out.")
-    demo.add_argument("case", choices=CASES, help="step: Case 1, circle: Case 2")
+    demo.add_argument("case", choices=PAPER_CASES, help="step: Case 1, circle: Case 2")
     demo.add_argument("--in-process", action="store_true",
                       help="fly plant and controller in this process, no MAVLink (default: off: the "
                            "whole stack, the mission flown by the GCS script, telemetry from zenoh)")
@@ -108,7 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="output directory (default: runs/<YYYYmmdd-HHMMSS>-<case>/)")
     _add_plant_and_controller_options(demo)
     demo.add_argument("--duration", metavar="S", type=_positive_float, default=None,
-                      help="simulated seconds (default: 20 for step, 40 for circle)")
+                      help=f"simulated seconds (default: {DURATIONS_TEXT})")
     demo.add_argument("--plant-rate", metavar="HZ", type=_positive_float, default=1000.0,
                       help="plant (RK4) integration rate (default: %(default)g)")
     demo.add_argument("--control-rate", metavar="HZ", type=_positive_float, default=500.0,
@@ -127,7 +127,7 @@ def _add_hil_parser(sub: Any) -> None:
                     "cable (two ptys with the baud rate's byte-rate limit, latency, jitter and loss) "
                     "by default, or the plant alone on a real port with --sitl-serial. Checks the "
                     "link budget first and refuses rates the line cannot carry.")
-    hil.add_argument("case", choices=CASES, nargs="?", default="circle",
+    hil.add_argument("case", choices=PAPER_CASES, nargs="?", default="circle",
                      help="the paper case to fly (default: %(default)s)")
     hil.add_argument("--baud", metavar="BAUD", type=_positive_int, default=921600,
                      help="line rate, 8N1 (default: %(default)s)")
@@ -149,7 +149,7 @@ def _add_hil_parser(sub: Any) -> None:
                      help="octo-sitl catches up on at most MS it fell behind the clock; a longer stall of "
                           "this machine slips simulated time instead (default: %(default)g)")
     hil.add_argument("--duration", metavar="S", type=_positive_float, default=None,
-                     help="flight time (default: 20 for step, 40 for circle)")
+                     help=f"flight time (default: {DURATIONS_TEXT})")
     hil.add_argument("--profile", choices=("ideal", "realistic"), default="ideal",
                      help="plant model (default: %(default)s)")
     hil.add_argument("--gains", choices=("hil", "default", "paper"), default="hil",
@@ -232,9 +232,10 @@ def _add_up_parser(sub: Any) -> None:
                          "(lockstep only: as fast as the two processes go); ground-station timeouts count "
                          "wall time either way (default: 1, real time)")
     up.add_argument("--instance", metavar="N", type=_instance, default=0,
-                    help="offset every port by N but the ground stations' 14550 (every instance sends there, as "
-                         "PX4's do) and use system id 1 + N, for several vehicles; in lockstep its plant and "
-                         "autopilot share the N-th allowed CPU (default: %(default)s)")
+                    help="use instance N's ports (PX4 SITL's + N for 0..9; docs/GCS_LINK.md) but the ground "
+                         "stations' 14550 (every instance sends there, as PX4's do) and system id 1 + N, for "
+                         "several vehicles; in lockstep its plant and autopilot share the N-th allowed CPU "
+                         "(default: %(default)s)")
     up.add_argument("--no-bridge", dest="bridge", action="store_false",
                     help="no zenoh telemetry bridge (default: start it)")
     up.add_argument("--zenoh-connect", metavar="ENDPOINT", action="append", default=[],
@@ -245,8 +246,9 @@ def _add_up_parser(sub: Any) -> None:
 def up(args: argparse.Namespace) -> int:
     """`octo-sim up`."""
     from gcs_tools.orchestrator.sim_up import PortsBusy, run_up
-    from gcs_tools.orchestrator.stack import StackConfig, StackPorts, shared_lockstep_core
+    from gcs_tools.orchestrator.stack import StackConfig, shared_lockstep_core
     from gcs_tools.zenoh_bridge import zenoh_config
+    from octo_core.ports import StackPorts
 
     if args.realtime and math.isinf(args.speed):
         raise CliError("--speed max needs lockstep: drop --realtime, or give a number")
@@ -277,7 +279,7 @@ def make_config(args: argparse.Namespace) -> Any:
     return RunConfig(
         case=args.case, profile=args.profile, gains=args.gains, adapt=args.adapt,
         epsilon=args.epsilon, mass_scale=args.mass_scale, seed=args.seed,
-        duration=args.duration if args.duration is not None else DEFAULT_DURATION_S[args.case],
+        duration=args.duration if args.duration is not None else default_duration(args.case),
         plant_rate_hz=args.plant_rate, control_rate_hz=args.control_rate,
         airframe_path=args.airframe,
     )

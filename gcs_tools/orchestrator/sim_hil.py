@@ -29,17 +29,24 @@ serial:/dev/ttyAMA0:921600 --realtime ...` on its own; the command to run there 
 from __future__ import annotations
 
 import math
-import re
 import sys
-import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TextIO
 
 import numpy as np
 
 from autopilot.sim_link_loop import STALE_AFTER_S
-from gcs_tools.orchestrator.launcher import ChildSpec, Stack
+from gcs_tools.orchestrator.children import (
+    AUTOPILOT,
+    SITL,
+    AutopilotCommand,
+    SitlCommand,
+    flight_timing,
+    plant_counters,
+)
+from gcs_tools.orchestrator.launcher import ChildSpec, Readiness, Stack
+from octo_core.cases import default_duration
 from sitl.link_budget import ESC_RATE_HZ, FIT_UTILISATION, GPS_RATE_HZ, Budget, simulator_link
 from sitl.serial_line import LineModel, SerialLineEmulator
 
@@ -53,9 +60,8 @@ STANDARD_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576
 MIN_STATE_RATE_HZ = 4.0 / STALE_AFTER_S  # four states per stale-state window: three may be lost
 UART_BUFFER_BYTES = 4096  # Linux serial core's transmit buffer (UART_XMIT_SIZE)
 MAX_SLIP_FRACTION = 0.2  # a flight whose simulated time slipped more than this is not real time
-FLEW = re.compile(r"flew ([0-9.]+) s at ([0-9.]+)x real time, from simulator time ([0-9.]+) s")
-SLIPPED = re.compile(r"slipped=([0-9.]+)s/([0-9]+)")
-CAUGHT_UP = re.compile(r"caught_up=([0-9]+)/max ([0-9.]+) ms")
+STATUS_INTERVAL_S = 5.0  # octo-sitl's status line during a rehearsal
+AUTOPILOT_CONNECT_TIMEOUT_S = 20.0
 
 
 class BudgetRefused(ValueError):
@@ -82,7 +88,7 @@ class HilConfig:
     sitl_serial: str | None = None  # DEVICE:BAUD of a real port: run the plant only
 
     def resolved_duration(self) -> float:
-        return self.duration if self.duration is not None else {"step": 20.0, "circle": 40.0}[self.case]
+        return default_duration(self.case) if self.duration is None else self.duration
 
     def budget(self, sensor_rate_hz: float):
         return simulator_link(self.baud, sensor_rate_hz, self.control_rate_hz,
@@ -166,15 +172,18 @@ def refusal(cfg: HilConfig, report: str) -> str:
     return "\n".join(lines)
 
 
-def _module(name: str) -> list[str]:
-    return [sys.executable, "-m", name]
+def sitl_command(cfg: HilConfig, listen: str, sensor_rate: float) -> SitlCommand:
+    """octo-sitl in real time on a serial line, at the rates the budget check chose."""
+    return SitlCommand(listen=listen, realtime=True, sensor_rate_hz=float(sensor_rate), rate_hz=PHYSICS_RATE_HZ,
+                       profile=cfg.profile, seed=cfg.seed, max_lag_ms=float(cfg.max_lag_ms),
+                       esc_rate_hz=float(cfg.esc_rate_hz), gps_rate_hz=float(cfg.gps_rate_hz))
 
 
-def sitl_argv(cfg: HilConfig, listen: str, sensor_rate: float) -> list[str]:
-    return [*_module("sitl.server"), "--listen", listen, "--realtime",
-            "--sensor-rate", f"{sensor_rate:g}", "--rate", f"{PHYSICS_RATE_HZ:g}", "--profile", cfg.profile,
-            "--seed", str(cfg.seed), "--max-lag-ms", f"{cfg.max_lag_ms:g}",
-            "--esc-rate", f"{cfg.esc_rate_hz:g}", "--gps-rate", f"{cfg.gps_rate_hz:g}"]
+def autopilot_command(cfg: HilConfig, sim: str, log: str) -> AutopilotCommand:
+    """octo-autopilot in real time on the other end of the line, flying the case itself."""
+    return AutopilotCommand(sim=sim, realtime=True, demo=cfg.case, duration_s=cfg.resolved_duration(),
+                            rate_hz=float(cfg.control_rate_hz), gains=cfg.gains, epsilon=cfg.epsilon, log=log,
+                            connect_timeout_s=AUTOPILOT_CONNECT_TIMEOUT_S)
 
 
 def truth_rms(plant_csv: Path, case: str, t0: float, duration: float, window_start: float) -> float | None:
@@ -217,15 +226,13 @@ def run_hil(cfg: HilConfig, out_dir: Path, out: TextIO = sys.stderr) -> dict:
         out.write(f"serial line: {line.end_a} (octo-sitl) <-> {line.end_b} (octo-autopilot), {cfg.baud} baud, "
                   f"latency {cfg.latency_s * 1e3:g} ms, jitter {cfg.jitter_s * 1e3:g} ms, loss {cfg.loss:.1%}, "
                   f"{UART_BUFFER_BYTES} B transmit buffers\n")
-        sitl = stack.start(ChildSpec("octo-sitl", [
-            *sitl_argv(cfg, f"serial:{line.end_a}:{cfg.baud}", sensor_rate),
-            "--status-interval", "5", "--log", str(plant_path)]))
-        time.sleep(0.5)
-        ap = stack.start(ChildSpec("octo-autopilot", [
-            *_module("autopilot.main"), "--sim", f"serial:{line.end_b}:{cfg.baud}", "--realtime",
-            "--demo", cfg.case, "--duration", repr(duration), "--rate", f"{cfg.control_rate_hz:g}",
-            "--gains", cfg.gains, *(["--epsilon", repr(cfg.epsilon)] if cfg.epsilon is not None else []),
-            "--log", str(ts_path), "--connect-timeout", "20"]))
+        plant = replace(sitl_command(cfg, f"serial:{line.end_a}:{cfg.baud}", sensor_rate),
+                        status_interval_s=STATUS_INTERVAL_S, log=str(plant_path))
+        # octo-sitl is up once its first frame (a HEARTBEAT) is on the line
+        sending = Readiness("sending on the serial line", lambda: line.a_to_b.stats.frames > 0)
+        sitl = stack.start(ChildSpec(SITL, plant.argv(), ready=sending))
+        autopilot = autopilot_command(cfg, f"serial:{line.end_b}:{cfg.baud}", str(ts_path))
+        ap = stack.start(ChildSpec(AUTOPILOT, autopilot.argv()))
         stack.wait_exit(ap, duration * 1.5 + 60.0, "the rehearsal")
         down, up = line.a_to_b.stats.snapshot(), line.b_to_a.stats.snapshot()  # the flight's, not after it
         if ap.proc.returncode != 0:
@@ -233,11 +240,10 @@ def run_hil(cfg: HilConfig, out_dir: Path, out: TextIO = sys.stderr) -> dict:
         if ap.reader is not None:
             ap.reader.join(timeout=2.0)
         loop_line = next((x for x in reversed(ap.tail) if "loop:" in x), "")
-        flew = next((m for m in map(FLEW.search, reversed(ap.tail)) if m), None)
+        flew = flight_timing(ap.tail)
     if sitl.reader is not None:
         sitl.reader.join(timeout=2.0)
-    slipped = next((m for m in map(SLIPPED.search, reversed(sitl.tail)) if m), None)
-    caught_up = next((m for m in map(CAUGHT_UP.search, reversed(sitl.tail)) if m), None)
+    counters = plant_counters(sitl.tail)
     airframe = load_airframe()
     metrics = compute_metrics(read_csv(ts_path), case=cfg.case, profile=cfg.profile, wall_seconds=duration,
                               thrust_min_N=airframe.thrust_min_N, thrust_max_N=airframe.thrust_max_N)
@@ -249,9 +255,9 @@ def run_hil(cfg: HilConfig, out_dir: Path, out: TextIO = sys.stderr) -> dict:
                            airframe=airframe)
     rms = metrics["rms_position_error_m"]
     target = HIL_RMS_TARGET_M[cfg.case]
-    rtf = float(flew.group(2)) if flew else None
-    t0 = float(flew.group(3)) if flew else 0.0
-    slipped_s = float(slipped.group(1)) if slipped else None
+    rtf = flew.real_time_factor if flew else None
+    t0 = flew.t0_s if flew else 0.0
+    slipped_s = counters.slipped_s
     wall_s = duration / rtf if rtf else None
     real_time = (slipped_s is not None and wall_s is not None and slipped_s <= MAX_SLIP_FRACTION * wall_s)
     rms_truth = truth_rms(plant_path, cfg.case, t0, duration, DEFAULT_SETTLE_WINDOW_S[cfg.case])
@@ -263,9 +269,8 @@ def run_hil(cfg: HilConfig, out_dir: Path, out: TextIO = sys.stderr) -> dict:
         "budget_utilisation": [budget.utilisation(d) for d in budget.directions],
         "line": {"plant_to_autopilot": down.as_dict(), "autopilot_to_plant": up.as_dict()},
         "loop": loop_line.split("loop:", 1)[-1].strip(),
-        "real_time_factor": rtf, "slipped_s": slipped_s, "slips": int(slipped.group(2)) if slipped else None,
-        "catch_ups": int(caught_up.group(1)) if caught_up else None,
-        "max_catch_up_s": float(caught_up.group(2)) * 1e-3 if caught_up else None,
+        "real_time_factor": rtf, "slipped_s": slipped_s, "slips": counters.slips,
+        "catch_ups": counters.catch_ups, "max_catch_up_s": counters.max_catch_up_s,
         "real_time": real_time,
         "rms_position_error_m": rms, "rms_target_m": target,
         "rms_truth_position_error_m": rms_truth,
@@ -310,7 +315,7 @@ def run_sitl_on_device(cfg: HilConfig, out: TextIO = sys.stderr) -> int:
               f"{f' --epsilon {cfg.epsilon:g}' if cfg.epsilon is not None else ''} --demo {cfg.case} "
               f"--log timeseries.csv (or with its GCS link instead of --demo)\n")
     with Stack(echo=out) as stack:
-        stack.start(ChildSpec("octo-sitl", sitl_argv(cfg, f"serial:{device}:{cfg.baud}", sensor_rate)))
+        stack.start(ChildSpec(SITL, sitl_command(cfg, f"serial:{device}:{cfg.baud}", sensor_rate).argv()))
         try:
             dead = stack.wait_any()
         except KeyboardInterrupt:

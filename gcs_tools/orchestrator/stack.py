@@ -1,73 +1,35 @@
 """The processes of one vehicle's stack and the ports that join them.
 
-One place decides the command lines of `octo-sitl`, `octo-autopilot` and the zenoh bridge
-(`octo-gcs bridge`) and the ports between them, for `octo-sim up` (PX4-style ports offset
-by the instance number) and for `octo-sim demo` (ports the OS picks free, so a demo never
-clashes with a stack that is already up).
+What `octo-sim up` (instance N's ports, octo_core.ports) and `octo-sim demo` (ports the OS
+picks free, so a demo never clashes with a stack that is already up) start, from one
+StackConfig; the command lines themselves are built by gcs_tools.orchestrator.children.
 
-    octo-sitl  tcpin:127.0.0.1:4560+N  ◀── simulator link ──▶  octo-autopilot
-    octo-autopilot  udp 18570+N → 14550    ground stations (QGroundControl, MAVProxy; all instances)
-                    udp 14580+N → 14540+N  APIs (MAVSDK, octo-gcs scripts)
-                    udp 14590+N → 14560+N  the zenoh bridge (octo-gcs bridge)
-    octo-gcs bridge  zenoh peer, listening on tcp/127.0.0.1:7447+N (plus any --zenoh-connect)
+    octo-sitl  tcpin:127.0.0.1:sim  ◀── simulator link ──▶  octo-autopilot
+    octo-autopilot  udp gcs_bind → 14550          ground stations (QGroundControl, MAVProxy; all instances)
+                    udp api_bind → api_remote     APIs (MAVSDK, octo-gcs scripts)
+                    udp bridge_bind → bridge_remote   the zenoh bridge (octo-gcs bridge)
+    octo-gcs bridge  zenoh peer, listening on tcp/127.0.0.1:zenoh (plus any --zenoh-connect)
 """
 from __future__ import annotations
 
 import os
-import socket
-import sys
 from dataclasses import dataclass, field
 
-from gcs_tools.orchestrator.launcher import ChildSpec
-from sitl.pacing import format_speed
+from autopilot.gcs.link import API_RATE_HZ, GCS_RATE_HZ, EndpointConfig
+from gcs_tools.orchestrator.children import (
+    AUTOPILOT,
+    BRIDGE,
+    SITL,
+    AutopilotCommand,
+    BridgeCommand,
+    SitlCommand,
+    ZenohOptions,
+)
+from gcs_tools.orchestrator.launcher import ChildSpec, accepting
+from octo_core.ports import GCS_REMOTE_PORT, StackPorts
 
-SIM_PORT, GCS_BIND, GCS_REMOTE, API_BIND, API_REMOTE = 4560, 18570, 14550, 14580, 14540
-BRIDGE_BIND, BRIDGE_REMOTE, ZENOH_PORT = 14590, 14560, 7447
-GCS_RATE_HZ, API_RATE_HZ, BRIDGE_RATE_HZ = 10, 50, 50
+BRIDGE_RATE_HZ = API_RATE_HZ  # the bridge records the control tick as the APIs see it
 STATUS_INTERVAL_S = 30.0  # octo-sitl's short status line (and at once when a problem counter moves)
-
-
-@dataclass(frozen=True)
-class StackPorts:
-    """Every port of one stack (all on 127.0.0.1)."""
-
-    sim: int
-    gcs_bind: int
-    gcs_remote: int
-    api_bind: int
-    api_remote: int
-    bridge_bind: int
-    bridge_remote: int
-    zenoh: int
-
-    @classmethod
-    def for_instance(cls, n: int) -> StackPorts:
-        """PX4 SITL's ports plus the bridge's, each offset by the instance number but the ground
-        stations' 14550, which every instance sends to (as PX4's do)."""
-        return cls(SIM_PORT + n, GCS_BIND + n, GCS_REMOTE, API_BIND + n, API_REMOTE + n,
-                   BRIDGE_BIND + n, BRIDGE_REMOTE + n, ZENOH_PORT + n)
-
-    @classmethod
-    def free(cls) -> StackPorts:
-        """Ports nothing uses now (TCP for sim and zenoh, UDP for the rest), picked by the OS."""
-        socks = []
-        try:
-            def pick(kind: int) -> int:
-                s = socket.socket(socket.AF_INET, kind)
-                s.bind(("127.0.0.1", 0))
-                socks.append(s)
-                return s.getsockname()[1]
-            tcp, udp = socket.SOCK_STREAM, socket.SOCK_DGRAM
-            return cls(pick(tcp), pick(udp), pick(udp), pick(udp), pick(udp), pick(udp), pick(udp), pick(tcp))
-        finally:
-            for s in socks:
-                s.close()
-
-    def tcp_ports(self) -> tuple[int, ...]:
-        return (self.sim, self.zenoh)
-
-    def udp_ports(self) -> tuple[int, ...]:
-        return (self.gcs_bind, self.api_bind, self.bridge_bind, self.bridge_remote)
 
 
 @dataclass(frozen=True)
@@ -84,16 +46,6 @@ class LockstepPlacement:
     sitl_cpu: int | None
     autopilot_cpu: int | None
     spin_us: float  # poll this long for the peer's message before sleeping (0: sleep at once)
-
-    def args(self, cpu: int | None) -> list[str]:
-        return [*(["--cpu", str(cpu)] if cpu is not None else []),
-                *(["--spin-us", repr(self.spin_us)] if self.spin_us > 0 else [])]
-
-    def sitl_args(self) -> list[str]:
-        return self.args(self.sitl_cpu)
-
-    def autopilot_args(self) -> list[str]:
-        return self.args(self.autopilot_cpu)
 
 
 LOCKSTEP_SPIN_US = 300.0  # longer than the peer's compute per exchange (~60 us), short of a stall
@@ -145,53 +97,44 @@ class StackConfig:
         return 1 + self.instance
 
 
-def _module(name: str) -> list[str]:
-    return [sys.executable, "-m", name]
-
-
 def sitl_spec(cfg: StackConfig) -> ChildSpec:
-    argv = [*_module("sitl.server"), "--listen", f"tcpin:127.0.0.1:{cfg.ports.sim}", "--profile", cfg.profile,
-            "--seed", str(cfg.seed), "--mass-scale", repr(cfg.mass_scale),
-            "--status-interval", repr(STATUS_INTERVAL_S), "--speed", format_speed(cfg.speed)]
-    argv += ["--airframe", cfg.airframe] if cfg.airframe else []
-    argv += ["--realtime"] if cfg.realtime else []
-    argv += ["--log", cfg.plant_log] if cfg.plant_log else []
-    argv += ["--cpu", str(cfg.cpu)] if cfg.cpu is not None and not cfg.realtime else []
-    return ChildSpec("octo-sitl", argv, ready_tcp_port=cfg.ports.sim)
+    lockstep_cpu = cfg.cpu if not cfg.realtime else None
+    command = SitlCommand(listen=f"tcpin:127.0.0.1:{cfg.ports.sim}", profile=cfg.profile, seed=cfg.seed,
+                          mass_scale=cfg.mass_scale, airframe=cfg.airframe, status_interval_s=STATUS_INTERVAL_S,
+                          realtime=cfg.realtime, speed=cfg.speed, log=cfg.plant_log, cpu=lockstep_cpu)
+    return ChildSpec(SITL, command.argv(), ready=accepting(cfg.ports.sim))
+
+
+def endpoints(cfg: StackConfig) -> list[EndpointConfig]:
+    """The autopilot's GCS endpoints: ground stations, APIs and (with the bridge) the bridge's."""
+    p, host = cfg.ports, "127.0.0.1"
+    out = [EndpointConfig(host, p.gcs_bind, host, p.gcs_remote, GCS_RATE_HZ),
+           EndpointConfig(host, p.api_bind, host, p.api_remote, API_RATE_HZ)]
+    if cfg.bridge:
+        out.append(EndpointConfig(host, p.bridge_bind, host, p.bridge_remote, BRIDGE_RATE_HZ))
+    return out
 
 
 def autopilot_spec(cfg: StackConfig) -> ChildSpec:
-    p = cfg.ports
-    argv = [*_module("autopilot.main"), "--sim", f"tcp:127.0.0.1:{p.sim}", "--instance", str(cfg.instance),
-            "--gains", cfg.gains, "--connect-timeout", "30",
-            "--gcs", f"udp:127.0.0.1:{p.gcs_bind}:127.0.0.1:{p.gcs_remote}:{GCS_RATE_HZ}",
-            "--gcs", f"udp:127.0.0.1:{p.api_bind}:127.0.0.1:{p.api_remote}:{API_RATE_HZ}"]
-    if cfg.bridge:
-        argv += ["--gcs", f"udp:127.0.0.1:{p.bridge_bind}:127.0.0.1:{p.bridge_remote}:{BRIDGE_RATE_HZ}"]
-    argv += ["--airframe", cfg.airframe] if cfg.airframe else []
-    argv += [] if cfg.adapt else ["--no-adapt"]
-    argv += ["--epsilon", repr(cfg.epsilon)] if cfg.epsilon is not None else []
-    argv += ["--realtime", "--speed", repr(cfg.speed)] if cfg.realtime else []
-    argv += ["--log", cfg.autopilot_log] if cfg.autopilot_log else []
-    argv += ["--cpu", str(cfg.cpu)] if cfg.cpu is not None and not cfg.realtime else []
-    return ChildSpec("octo-autopilot", argv)
+    command = AutopilotCommand(
+        sim=f"tcp:127.0.0.1:{cfg.ports.sim}", instance=cfg.instance, gcs=[str(e) for e in endpoints(cfg)],
+        gains=cfg.gains, adapt=cfg.adapt, epsilon=cfg.epsilon, airframe=cfg.airframe, realtime=cfg.realtime,
+        speed=cfg.speed if cfg.realtime else None, log=cfg.autopilot_log, connect_timeout_s=30.0,
+        cpu=cfg.cpu if not cfg.realtime else None)
+    return ChildSpec(AUTOPILOT, command.argv())
 
 
-def zenoh_options(cfg: StackConfig) -> list[str]:
+def zenoh_options(cfg: StackConfig) -> ZenohOptions:
     """How a zenoh participant of this stack meets the bridge (and the router, if any)."""
-    out = ["--zenoh-connect", f"tcp/127.0.0.1:{cfg.ports.zenoh}"]
-    for endpoint in cfg.zenoh_connect:
-        out += ["--zenoh-connect", endpoint]
-    return out + ([] if cfg.zenoh_multicast else ["--no-zenoh-multicast"])
+    return ZenohOptions(connect=[f"tcp/127.0.0.1:{cfg.ports.zenoh}", *cfg.zenoh_connect],
+                        multicast=cfg.zenoh_multicast)
 
 
 def bridge_spec(cfg: StackConfig) -> ChildSpec:
-    argv = [*_module("gcs_tools.gcs_cli"), "bridge", "--connect", f"udpin:127.0.0.1:{cfg.ports.bridge_remote}",
-            "--sysid", str(cfg.sysid), "--zenoh-listen", f"tcp/127.0.0.1:{cfg.ports.zenoh}"]
-    for endpoint in cfg.zenoh_connect:
-        argv += ["--zenoh-connect", endpoint]
-    argv += [] if cfg.zenoh_multicast else ["--no-zenoh-multicast"]
-    return ChildSpec("octo-gcs bridge", argv)
+    command = BridgeCommand(connect=f"udpin:127.0.0.1:{cfg.ports.bridge_remote}", sysid=cfg.sysid,
+                            zenoh_listen=f"tcp/127.0.0.1:{cfg.ports.zenoh}",
+                            zenoh=ZenohOptions(connect=cfg.zenoh_connect, multicast=cfg.zenoh_multicast))
+    return ChildSpec(BRIDGE, command.argv())
 
 
 def specs(cfg: StackConfig) -> list[ChildSpec]:
@@ -207,13 +150,13 @@ def connect_help(cfg: StackConfig) -> str:
     p, n = cfg.ports, cfg.sysid
     lines = [
         f"  QGroundControl   listens on UDP {p.gcs_remote} by default: it connects by itself"
-        + ("" if p.gcs_remote == GCS_REMOTE else f" (set a UDP link on port {p.gcs_remote})"),
+        + ("" if p.gcs_remote == GCS_REMOTE_PORT else f" (set a UDP link on port {p.gcs_remote})"),
         f"  MAVProxy         mavproxy.py --master=udpin:127.0.0.1:{p.gcs_remote}",
         f"  MAVSDK           System().connect(system_address=\"udpin://0.0.0.0:{p.api_remote}\")",
         f"  octo-gcs         octo-gcs fly circle --connect udpin:127.0.0.1:{p.api_remote}",
     ]
     if cfg.bridge:
-        zo = " ".join(zenoh_options(cfg))
+        zo = " ".join(zenoh_options(cfg).argv())
         lines += [
             f"  zenoh            octo/{n}/telemetry/<topic>, octo/{n}/status, octo/{n}/mission "
             f"(bridge listens on tcp/127.0.0.1:{p.zenoh})",
