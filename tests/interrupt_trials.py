@@ -2,7 +2,10 @@
 module for tests/test_interrupts.py and benchmarks/interrupts.py, not tests).
 
 Every process of a trial inherits an environment variable naming the trial, so whatever it
-started, even re-parented to init, is found in /proc afterwards.
+started, even re-parented to init, is found in /proc afterwards. The command starts with
+SIGINT at its default, as from a terminal, however the tests were started: a shell runs a
+background job with SIGINT ignored, and a Python started so keeps ignoring it, which would
+make Ctrl-C a no-op and the trial a test of nothing.
 """
 from __future__ import annotations
 
@@ -57,6 +60,11 @@ class Trial:
         return lines[-1] if lines else ""
 
 
+def default_sigint() -> None:
+    """In a child before exec: SIGINT as a terminal's program gets it (Python then raises KeyboardInterrupt)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def interrupt(argv: list[str], ready_text: str, delay_s: float, workdir: Path, sig: int = signal.SIGINT) -> Trial:
     """Start `argv`, wait until its stderr shows `ready_text`, then `delay_s` more, send `sig`, and
     report its exit code, its stderr and what it left behind. Every wait is bounded; anything
@@ -66,7 +74,7 @@ def interrupt(argv: list[str], ready_text: str, delay_s: float, workdir: Path, s
     env = dict(os.environ, **{TAG: tag})
     with err_path.open("w") as err:
         proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=err, stderr=subprocess.STDOUT, env=env,
-                                cwd=workdir)
+                                cwd=workdir, preexec_fn=default_sigint)
     try:
         deadline = time.monotonic() + READY_BOUND_S
         while ready_text not in err_path.read_text(errors="replace"):

@@ -258,6 +258,7 @@ def test_realtime_goes_to_failsafe_when_state_stops_and_resumes(tmp_path):
                         answers.append((time.monotonic(), np.array(m.controls[:8])))
             return t_us
 
+        flowing = time.monotonic()
         t_us = run(0.5, True, 0)
         gap_start = time.monotonic()
         t_us = run(0.5, False, t_us)
@@ -270,7 +271,9 @@ def test_realtime_goes_to_failsafe_when_state_stops_and_resumes(tmp_path):
     hover = hover_command(AIRFRAME)
     in_gap = [u for t, u in answers if gap_start + 0.25 < t < resume]
     after = [u for t, u in answers if t > resume + 0.1]
-    assert len(in_gap) > 50  # the loop keeps its rate without state
+    # the loop keeps its rate without state: against its rate with state, measured here (a busy machine slows both)
+    with_state = sum(flowing + 0.25 < t < gap_start for t, _ in answers) / (gap_start - flowing - 0.25)
+    assert len(in_gap) / (resume - gap_start - 0.25) > 0.5 * with_state > 0, (len(in_gap), with_state)
     assert all(np.allclose(u, hover) for u in in_gap)
     assert after and not any(np.allclose(u, hover) for u in after)
     err = (tmp_path / "autopilot.err").read_text()

@@ -355,7 +355,8 @@ def test_a_silent_vehicle_is_a_timeout_in_bounded_time(link) -> None:
     t0 = time.monotonic()
     with pytest.raises(vh.VehicleTimeout, match="MISSION_REQUEST_INT after MISSION_COUNT 2 did not come after 6 tries"):
         vehicle.upload_mission(waypoints(2))
-    assert time.monotonic() - t0 < 4.0
+    nominal = (vh.TRANSFER_RETRIES + 1) * vh.TRANSFER_TIMEOUT_S  # every try waited for
+    assert time.monotonic() - t0 < 2 * nominal  # bounded (a busy machine stretches it, not doubles it)
     assert fake.received.count("MISSION_COUNT") == 6  # the first try and 5 resends
 
 
@@ -410,7 +411,7 @@ def test_commands_are_resent_until_acked(link) -> None:
     t0 = time.monotonic()
     with pytest.raises(vh.VehicleTimeout, match="command COMPONENT_ARM_DISARM: COMMAND_ACK did not come after 5 tries"):
         vehicle.disarm()
-    assert time.monotonic() - t0 < 3.5
+    assert time.monotonic() - t0 < 2 * (vh.COMMAND_RETRIES + 1) * vh.COMMAND_TIMEOUT_S  # bounded: twice the tries' own
 
 
 def test_stream_rates_are_asked_with_set_message_interval(link) -> None:

@@ -23,7 +23,6 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from autopilot.control.gains import PRESETS
-from gcs_tools.runs.figures import make_figures
 from gcs_tools.runs.metrics import CHANNELS, compute_metrics, write_metrics
 from octo_core.airframe import AirframeError, load_airframe
 from octo_core.cases import DEFAULT_DURATION_S, PAPER_CASES, default_duration
@@ -453,6 +452,8 @@ def _fly_and_report(args: argparse.Namespace, cfg: Any, airframe: Any, out: Path
     metrics["airframe"] = {"name": result.airframe.name, "source": result.airframe.source}
     artefacts = [csv_path, write_metrics(out / "metrics.json", metrics)]
     if args.figures:
+        from gcs_tools.runs.figures import make_figures  # matplotlib: only a demo that draws pays its import
+
         artefacts += make_figures(csv_path, args.case, out, thrust_max_N=result.airframe.thrust_max_N)
     print(summary(metrics))
     print("wrote " + ", ".join(str(p) for p in artefacts))

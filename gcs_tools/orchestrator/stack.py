@@ -37,10 +37,10 @@ class LockstepPlacement:
     """Where the two lockstep processes run and how they wait for each other's message.
 
     The exchange alternates (the plant waits for the answer, the autopilot for the state), so
-    what costs is waking up: a loopback TCP round trip between two processes sleeping in
-    select() on separate cores takes ~90 us on these VMs, against ~8 us when they share one
-    core or the waiting one polls (measured with a bare ping-pong). Polling on a core each
-    also lets each process do its bookkeeping while the other computes.
+    what costs is waking up: a loopback round trip between two processes sleeping in select()
+    on separate cores is an order of magnitude slower than when they share one core or the
+    waiting one polls. Polling on a core each also lets each process do its bookkeeping while
+    the other computes (docs/DESIGN.md, "Placement"; figures in docs/BENCHMARKS.md).
     """
 
     sitl_cpu: int | None
@@ -48,12 +48,12 @@ class LockstepPlacement:
     spin_us: float  # poll this long for the peer's message before sleeping (0: sleep at once)
 
 
-LOCKSTEP_SPIN_US = 300.0  # longer than the peer's compute per exchange (~60 us), short of a stall
+LOCKSTEP_SPIN_US = 300.0  # longer than the peer's compute per exchange, short of a stall
 
 
 def lockstep_placement(cpus: set[int] | None = None) -> LockstepPlacement:
-    """A core each, polling, when there are two (measured: 14.5-16x real time for the circle
-    against 9x on one shared core); otherwise one shared core, sleeping."""
+    """A core each, polling, when there are two (the fastest lockstep, docs/BENCHMARKS.md);
+    otherwise one shared core, sleeping."""
     allowed = sorted(os.sched_getaffinity(0) if cpus is None else cpus)
     if len(allowed) >= 2:
         return LockstepPlacement(allowed[0], allowed[1], LOCKSTEP_SPIN_US)
@@ -63,8 +63,8 @@ def lockstep_placement(cpus: set[int] | None = None) -> LockstepPlacement:
 def shared_lockstep_core(instance: int = 0, cpus: set[int] | None = None) -> int | None:
     """The core a whole stack's octo-sitl and octo-autopilot share in lockstep: instance N on
     the N-th allowed core (wrapping), so several vehicles spread over the machine. Sharing a
-    core makes their exchange cheap (measured: the demo at 3.0-3.9x real time against 2.6x
-    unpinned) and leaves the other cores to the bridge and the ground station."""
+    core makes their exchange cheap and leaves the other cores to the bridge and the ground
+    station, which polling would starve."""
     allowed = sorted(os.sched_getaffinity(0) if cpus is None else cpus)
     return allowed[instance % len(allowed)] if allowed else None
 
