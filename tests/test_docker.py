@@ -219,7 +219,7 @@ def test_stepping_check_passes_on_a_stepping_stack_and_fails_once_the_simulator_
             assert ok, text + (tmp_path / "autopilot.err").read_text()
             assert healthcheck.main(["--listen", f"127.0.0.1:{health}", "--timeout", "3"]) == 0
             stop(sitl)
-            ok, text = healthcheck.simulated_time_advances("127.0.0.1", health, 3.0)
+            ok, text = healthcheck.simulated_time_advances("127.0.0.1", health, 1.5)
             assert not ok and ("stuck" in text or "no ATTITUDE" in text), text
         finally:
             stop(autopilot)

@@ -28,6 +28,8 @@ from octo_core.mission_wire import MAV_CMD_OCTO_CIRCLE
 from processes import free_port
 
 M = mavlink
+CIRCLE_TURNS = 2.5  # 25 s of circle: the RMS window from 15 s spans a whole period
+CIRCLE_S = CIRCLE_TURNS * CircleReference().period
 
 
 class Stack:
@@ -142,7 +144,7 @@ def test_circle_mission_through_the_gcs_link_with_real_processes(tmp_path: Path)
                     stack)
         client.wait(lambda m: m.get_type() == "SYS_STATUS"
                     and m.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK, 60, "armable", stack)
-        items = circle_items()
+        items = circle_items(CIRCLE_TURNS)
         t_upload = time.monotonic()
         client.send(M.MAVLink_mission_count_message(1, 1, len(items), 0))
         while True:
@@ -167,17 +169,17 @@ def test_circle_mission_through_the_gcs_link_with_real_processes(tmp_path: Path)
     t = cols["t"]
     k0 = int(np.argmax(cols["z_ref"] < -4.0))  # the circle's first tick
     t0 = t[k0]
-    on = (t >= t0) & (t < t0 + 40.0 - 1e-9)
+    on = (t >= t0) & (t < t0 + CIRCLE_S - 1e-9)
     expected = CircleReference().sample(t[on] - t0)
     for j, name in ((0, "x_ref"), (1, "y_ref"), (2, "z_ref"), (9, "yaw_ref")):
         np.testing.assert_allclose(cols[name][on], expected[:, j], atol=1e-9, rtol=0)
-    window = (t >= t0 + 15.0) & (t < t0 + 40.0)
+    window = (t >= t0 + 15.0) & (t < t0 + CIRCLE_S)
     err = np.sqrt(sum((cols[a][window] - cols[a + "_ref"][window]) ** 2 for a in ("x", "y", "z")))
     rms = float(np.sqrt(np.mean(err ** 2)))
     print(f"circle through the GCS link: RMS from 15 s = {rms * 1e3:.4f} mm over {window.sum()} ticks")
     assert rms <= 1e-3
     streamed = [m for m in client.seen if m.get_type() == "POSITION_TARGET_LOCAL_NED"]
-    assert len(streamed) > 40 * 50 * 0.9  # 50 Hz over the flight
+    assert len(streamed) > CIRCLE_S * 50 * 0.9  # 50 Hz over the flight
 
 
 @pytest.mark.timeout(400)

@@ -310,7 +310,9 @@ def test_100_items_over_a_link_dropping_10_percent(link) -> None:
     assert fake.mission == ms.numbered(items)
     assert upload.requests >= 100
     t0 = time.monotonic()
-    assert vehicle.download_mission() == ms.numbered(items)
+    # each item lost costs the download one timeout: 0.2 s instead of 0.5 here (the retries are the same code)
+    download = vehicle.run(vh.MissionDownload(target_system=1, timeout_s=0.2))  # the fake is system 1
+    assert isinstance(download, vh.MissionDownload) and download.items == ms.numbered(items)
     print(f"10 % loss: upload {upload_s:.2f} s ({upload.requests} requests), download {time.monotonic() - t0:.2f} s")
 
 
