@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs_tools.orchestrator import inprocess, sim_cli
+from gcs_tools.orchestrator import inprocess, report, sim_cli
 from gcs_tools.orchestrator.inprocess import RunConfig, RunResult
 from octo_core.airframe import DEFAULT_AIRFRAME, load_airframe
 from octo_core.timeseries import read_csv
@@ -151,13 +151,13 @@ class FakeTty(io.StringIO):
 
 def test_progress_line_is_throttled_and_plain_off_a_terminal() -> None:
     tty = FakeTty(True)
-    line = sim_cli.ProgressLine(tty)
+    line = report.ProgressLine(tty)
     for k in range(1000):
         line(k * 0.01, 10.0)
     line.close()
     assert tty.getvalue().count("\r") == 1 and tty.getvalue().endswith("\n")
     pipe = FakeTty(False)
-    line = sim_cli.ProgressLine(pipe)
+    line = report.ProgressLine(pipe)
     for k in range(1000):
         line(k * 0.01, 10.0)
     line.close()

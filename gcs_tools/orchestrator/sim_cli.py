@@ -16,14 +16,14 @@ import argparse
 import dataclasses
 import math
 import sys
-import time
 from collections.abc import Callable, Sequence
 from datetime import datetime
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
 from autopilot.control.gains import PRESETS
-from gcs_tools.runs.metrics import CHANNELS, compute_metrics, write_metrics
+from gcs_tools.orchestrator.report import ProgressLine, summary
+from gcs_tools.runs.metrics import compute_metrics, write_metrics
 from octo_core.airframe import AirframeError, load_airframe
 from octo_core.cases import DEFAULT_DURATION_S, PAPER_CASES, default_duration
 from octo_core.ports import MAX_INSTANCE
@@ -31,8 +31,6 @@ from octo_core.timeseries import read_csv, write_csv
 
 PROG = "octo-sim"
 DURATIONS_TEXT = ", ".join(f"{seconds:g} for {case}" for case, seconds in DEFAULT_DURATION_S.items())
-PROGRESS_INTERVAL_S = 0.2
-LOG_PROGRESS_INTERVAL_S = 5.0
 
 Progress = Callable[[float, float], None]
 
@@ -311,76 +309,6 @@ def run_over_link(cfg: Any, out: Path, progress: Progress | None = None, realtim
         return fly(cfg, out, progress=progress, realtime=realtime)
     except ChildFailed as exc:
         raise CliError(str(exc)) from None
-
-
-class ProgressLine:
-    """`\\r`-updated progress on a terminal, at most every PROGRESS_INTERVAL_S; in a log, one
-    plain line every LOG_PROGRESS_INTERVAL_S (a long flight shows it is alive either way)."""
-
-    def __init__(self, stream: TextIO) -> None:
-        self.stream = stream
-        self.tty = stream.isatty()
-        self.enabled = True
-        self.start = time.perf_counter()
-        self.last = -math.inf
-        self.shown = False
-
-    def __call__(self, sim_s: float, total_s: float) -> None:
-        now = time.perf_counter()
-        interval = PROGRESS_INTERVAL_S if self.tty else LOG_PROGRESS_INTERVAL_S
-        if not self.enabled or now - self.last < interval:
-            return
-        self.last = now
-        wall = now - self.start
-        rtf = f"{sim_s / wall:6.1f}x" if wall > 0 else "   -"
-        pct = 100.0 * sim_s / total_s if total_s > 0 else 0.0
-        line = f"  sim {sim_s:7.2f} / {total_s:.1f} s  {pct:5.1f} %  wall {wall:6.2f} s  {rtf}"
-        self.stream.write(f"\r{line}" if self.tty else f"{line}\n")
-        self.stream.flush()
-        self.shown = True
-
-    def close(self) -> None:
-        if self.shown and self.tty:
-            self.stream.write("\n")
-            self.stream.flush()
-
-
-def _fmt(value: Any, spec: str, none: str = "never") -> str:
-    return none if value is None else format(value, spec)
-
-
-def summary(metrics: dict[str, Any]) -> str:
-    """A short plain-text table of the run's key figures."""
-    units = {"x": "m", "y": "m", "z": "m", "yaw": "rad"}
-    lines = [f"{'channel':<8} {'kind':<10} {'settling (s)':>12} {'peak (%)':>9} {'ss error':>10} {'final |e|':>10}"]
-    for ch in CHANNELS:
-        m = metrics["channels"][ch]
-        name = "altitude" if ch == "z" else ch
-        lines.append(f"{name:<8} {m['kind']:<10} {_fmt(m['settling_time_s'], '12.3f'):>12} "
-                     f"{_fmt(m['overshoot_pct'], '9.2f', '-'):>9} "
-                     f"{_fmt(m['steady_state_error'], '10.2e', '-'):>10} {_fmt(m['final_abs_error'], '10.2e', '-'):>10}"
-                     f"  {units[ch]}")
-    rms = metrics["rms_position_error_m"]
-    lines += [
-        "peak: a step's overshoot; for tracking and regulation the largest error, as % of the "
-        "channel's scale (metrics.json: overshoot_pct)",
-        f"RMS position error from {metrics['settle_window_start_s']:g} s: "
-        f"{_fmt(rms, '.3e', 'n/a (run ends before)')} m;  "
-        f"max |yaw error| {_fmt(metrics['max_yaw_error_rad'], '.3e', '-')} rad",
-        f"thrust range [{metrics['thrust_min_N']:.3f}, {metrics['thrust_max_N']:.3f}] N "
-        f"(limits [{metrics['thrust_limit_min_N']:.3f}, {metrics['thrust_limit_max_N']:.3f}]);  "
-        f"saturated {100 * metrics['saturated_fraction']:.2f} % of steps;  "
-        f"chatter {_fmt(metrics['chatter_N'], '.3e', '-')} N/step;  "
-        f"max tilt {_fmt(metrics['max_tilt_deg'], '.2f', '-')} deg",
-        f"simulated {metrics['sim_seconds']:.2f} s in {metrics['wall_seconds']:.2f} s wall: "
-        f"{_fmt(metrics['real_time_factor'], '.1f', '-')}x real time",
-    ]
-    phases = metrics.get("phases", {})
-    if any(phases.get(name, {}).get("start_s") is not None for name in ("takeoff", "landing")):
-        from gcs_tools.runs.metrics import describe_phases  # a mission flown from the ground and landed
-
-        lines.append(describe_phases(metrics) + " (RMS over each whole phase)")
-    return "\n".join(lines)
 
 
 def _default_out(case: str) -> Path:
