@@ -4,10 +4,11 @@ while two other processes keep both cores busy.
 
 It must pass every time: the plant and the autopilot compile before they declare themselves
 ready, the demo starts the flight script only once the autopilot reports its pre-arm checks
-passing, and the script retries an arm refused for a transient reason. One such flight serves
-the module: one test looks at the cold start, the other at the artefacts (the recording from
-zenoh, the metrics, the figures, the MAVLink log). benchmarks/first_flight.py runs it ten times
-from a fresh clone.
+passing, and the script retries an arm refused for a transient reason. The busy loops run until
+the mission starts, which is where those races are; the flight itself goes at the machine's
+pace. One such flight serves the module: one test looks at the cold start, the other at the
+artefacts (the recording from zenoh, the metrics, the figures, the MAVLink log).
+benchmarks/first_flight.py runs it ten times from a fresh clone, busy throughout.
 """
 from __future__ import annotations
 
@@ -28,24 +29,38 @@ OCTO_SIM = [sys.executable, "-m", "gcs_tools.orchestrator.sim_cli"]  # octo-sim,
 BUSY = "while True: pass"
 BOUND_S = 900.0  # cold compile of every kernel at a third of a core, then the flight
 DURATION_S = 25.0  # the RMS window (from 15 s) spans a whole period of the circle
+FLYING = "  sim "  # the demo's progress line, printed from the mission's start on
 pytestmark = pytest.mark.timeout(BOUND_S + 60)
 
 
 @pytest.fixture(scope="module")
 def first_flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, subprocess.CompletedProcess]]:
-    """(run directory, the finished `octo-sim demo circle`) of a cold-cache demo on a busy machine."""
+    """(run directory, the finished `octo-sim demo circle`) of a cold-cache demo on a machine kept
+    busy until the mission starts (its first progress line: compiled, ready, armed, flying)."""
     tmp = tmp_path_factory.mktemp("first-flight")
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp / "numba-cache"))
+    out = tmp / "run"
+    argv = [*OCTO_SIM, "demo", "circle", "--duration", repr(DURATION_S), "--out", str(out)]
     hogs = [subprocess.Popen([sys.executable, "-c", BUSY]) for _ in range(2)]
     try:
-        out = tmp / "run"
-        r = subprocess.run([*OCTO_SIM, "demo", "circle", "--duration", repr(DURATION_S), "--out", str(out)],
-                           env=env, capture_output=True, text=True, timeout=BOUND_S)
+        proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        assert proc.stderr is not None
+        head = []
+        for line in proc.stderr:  # until the mission starts (or the demo ends)
+            head.append(line)
+            if line.startswith(FLYING):
+                break
     finally:
         for hog in hogs:
             hog.kill()
             hog.wait(timeout=10)
-    yield out, r
+    try:
+        stdout, rest = proc.communicate(timeout=BOUND_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    yield out, subprocess.CompletedProcess(argv, proc.returncode, stdout, "".join(head) + rest)
 
 
 def test_cold_cache_whole_stack_demo_on_a_busy_machine(first_flight) -> None:
