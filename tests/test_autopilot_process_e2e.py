@@ -8,6 +8,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -43,7 +44,7 @@ def rms_position_difference(a: dict, b: dict) -> float:
     return float(np.sqrt(np.mean((a["x"] - b["x"]) ** 2 + (a["y"] - b["y"]) ** 2 + (a["z"] - b["z"]) ** 2)))
 
 
-@pytest.mark.parametrize("case, duration", [("step", 20.0), ("circle", 40.0)])
+@pytest.mark.parametrize("case, duration", [("step", 20.0), ("circle", 25.0)])  # RMS windows from 10 s and 15 s
 def test_lockstep_flight_over_the_link_is_the_in_process_flight(tmp_path, case, duration):
     ts, plant_csv, err = fly_over_link(tmp_path / case, case, duration)
     link = read_csv(ts)
@@ -67,11 +68,14 @@ def test_lockstep_flight_over_the_link_is_the_in_process_flight(tmp_path, case, 
 
 
 def test_two_lockstep_runs_with_the_same_seed_write_identical_files(tmp_path):
-    runs = [fly_over_link(tmp_path / f"run{i}", "step", 3.0, sitl_args=("--profile", "realistic", "--seed", "3"))
-            for i in range(2)]
+    """Three flights at once (lockstep: what they write does not depend on how they are scheduled)."""
+    with ThreadPoolExecutor(3) as pool:
+        flights = [pool.submit(fly_over_link, tmp_path / name, "step", 3.0,
+                               sitl_args=("--profile", "realistic", "--seed", seed))
+                   for name, seed in (("run0", "3"), ("run1", "3"), ("seed4", "4"))]
+        runs, other = [f.result() for f in flights[:2]], flights[2].result()
     assert runs[0][0].read_bytes() == runs[1][0].read_bytes()
     assert runs[0][1].read_bytes() == runs[1][1].read_bytes()
-    other = fly_over_link(tmp_path / "seed4", "step", 3.0, sitl_args=("--profile", "realistic", "--seed", "4"))
     assert other[0].read_bytes() != runs[0][0].read_bytes()
 
 
