@@ -6,6 +6,7 @@ from dataclasses import astuple
 
 import pytest
 
+from gcs_tools import gcs_cli
 from octo_core.ports import MAX_INSTANCE, PX4_INSTANCES, StackPorts, instance_port
 
 
@@ -42,3 +43,11 @@ def test_instance_port_maps_a_role_to_the_same_role_of_another_instance() -> Non
     for n in (0, 3, 10, 171, MAX_INSTANCE):
         assert tuple(instance_port(port, n) for port in astuple(p0)) == astuple(StackPorts.for_instance(n))
     assert instance_port(5760, 2) == 5762  # outside the scheme: + N, as PX4's
+
+
+@pytest.mark.parametrize(("connect", "instance", "port"), [
+    ("udpin:127.0.0.1:14540", 3, 14543), ("udpin:127.0.0.1:14540", 37, 24037), ("udpin:127.0.0.1:14550", 37, 14550)])
+def test_octo_gcs_instance_takes_that_instances_port_of_the_same_role(capsys, connect, instance, port) -> None:
+    """No vehicle there: the error names the port it listened on (or found taken)."""
+    assert gcs_cli.main(["clear", "--connect", connect, "--instance", str(instance), "--heartbeat-timeout", "0.1"]) == 1
+    assert str(port) in capsys.readouterr().err
