@@ -263,8 +263,8 @@ class Stack:
                     pass
                 if child.reader is not None:
                     child.reader.join(timeout=1.0)
-                if child.proc.stdout is not None:
-                    child.proc.stdout.close()
+                if child.proc.stdout is not None and not (child.reader is not None and child.reader.is_alive()):
+                    child.proc.stdout.close()  # a reader still blocked in it holds its lock: it ends at EOF
             held.clear()
 
     def __enter__(self) -> Stack:

@@ -2,8 +2,8 @@
 
 Starts octo-sitl, octo-autopilot and the zenoh bridge as separate processes, prints what
 runs and where to connect, and stays up. Ctrl-C (or SIGTERM) stops every child and frees
-every port; a child that dies is reported by name with its last lines, and the others are
-stopped.
+every port, while the children start too (without waiting for a slow one to be ready); a
+child that dies is reported by name with its last lines, and the others are stopped.
 """
 from __future__ import annotations
 
@@ -33,13 +33,13 @@ def run_up(cfg: StackConfig, out: TextIO = sys.stderr, stop: threading.Event | N
     """Run the stack until `stop` is set (Ctrl-C / SIGTERM) or a child dies; 0 or 1."""
     check_ports(cfg)
     stop = stop or threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
     stack = Stack(echo=out)
     try:
         for spec in specs(cfg):
-            stack.start(spec)
+            stack.start(spec)  # Ctrl-C meanwhile: KeyboardInterrupt, whatever started is stopped
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, lambda *_: stop.set())
         mode = f"real time x{cfg.speed:g}" if cfg.realtime else "lockstep"
         if not cfg.realtime and cfg.cpu is not None:
             mode += f"; plant and autopilot share CPU {cfg.cpu}"
