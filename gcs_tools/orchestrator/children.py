@@ -23,8 +23,12 @@ from dataclasses import dataclass, field
 
 from sitl.pacing import format_speed
 
-SITL, AUTOPILOT, BRIDGE, RECORDER, PILOT = "octo-sitl", "octo-autopilot", "octo-gcs bridge", "octo-gcs record", \
-    "octo-gcs fly"
+# The roles, by the names people see
+SITL = "octo-sitl"
+AUTOPILOT = "octo-autopilot"
+BRIDGE = "octo-gcs bridge"
+RECORDER = "octo-gcs record"
+PILOT = "octo-gcs fly"
 
 
 def module_argv(name: str) -> list[str]:
