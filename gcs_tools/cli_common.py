@@ -20,6 +20,7 @@ from gcs_tools.vehicle import Vehicle
 from gcs_tools.zenoh_bridge import open_session, zenoh_config
 from octo_core.cli import CliError, Failed
 from octo_core.geodesy import Home
+from octo_core.ports import instance_port
 
 PROG = "octo-gcs"
 HOME_WAIT_S = 3.0
@@ -31,9 +32,11 @@ def log(text: str) -> None:
 
 
 def connect_string(args: argparse.Namespace) -> str:
-    """--connect with --instance added to its port."""
+    """--connect as --instance says: its port moved to instance N's port of the same role (octo_core.ports)."""
+    port = args.connect.rpartition(":")[2]
+    offset = instance_port(int(port), args.instance) - int(port) if port.isdigit() else args.instance
     try:
-        return with_instance(args.connect, args.instance)
+        return with_instance(args.connect, offset)
     except ValueError as exc:
         raise CliError(str(exc)) from None
 

@@ -14,8 +14,9 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs_tools.transfers import VehicleError
+from octo_core.ports import API_REMOTE_PORT
 
-DEFAULT_CONNECT = "udpin:127.0.0.1:14540"  # the autopilot's API endpoint (PX4 SITL style)
+DEFAULT_CONNECT = f"udpin:127.0.0.1:{API_REMOTE_PORT}"  # the autopilot's API endpoint (PX4 SITL style)
 SCRIPT_SYSTEM_ID = 245  # MAVSDK's id for a ground script; ground stations use 255
 GCS_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER  # 190
 NETWORK_SCHEMES = ("udpin", "udpout", "udp", "tcp", "tcpin")

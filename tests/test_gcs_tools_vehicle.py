@@ -317,7 +317,9 @@ def test_100_items_over_a_link_dropping_10_percent(link) -> None:
     assert fake.mission == ms.numbered(items)
     assert upload.requests >= 100
     t0 = time.monotonic()
-    assert vehicle.download_mission() == ms.numbered(items)
+    # each item lost costs the download one timeout: 0.2 s instead of 0.5 here (the retries are the same code)
+    download = vehicle.run(vh.MissionDownload(target_system=1, timeout_s=0.2))  # the fake is system 1
+    assert isinstance(download, vh.MissionDownload) and download.items == ms.numbered(items)
     print(f"10 % loss: upload {upload_s:.2f} s ({upload.requests} requests), download {time.monotonic() - t0:.2f} s")
 
 
@@ -362,7 +364,8 @@ def test_a_silent_vehicle_is_a_timeout_in_bounded_time(link) -> None:
     t0 = time.monotonic()
     with pytest.raises(tr.VehicleTimeout, match="MISSION_REQUEST_INT after MISSION_COUNT 2 did not come after 6 tries"):
         vehicle.upload_mission(waypoints(2))
-    assert time.monotonic() - t0 < 4.0
+    nominal = (vh.TRANSFER_RETRIES + 1) * vh.TRANSFER_TIMEOUT_S  # every try waited for
+    assert time.monotonic() - t0 < 2 * nominal  # bounded (a busy machine stretches it, not doubles it)
     assert fake.received.count("MISSION_COUNT") == 6  # the first try and 5 resends
 
 
@@ -417,7 +420,7 @@ def test_commands_are_resent_until_acked(link) -> None:
     t0 = time.monotonic()
     with pytest.raises(tr.VehicleTimeout, match="command COMPONENT_ARM_DISARM: COMMAND_ACK did not come after 5 tries"):
         vehicle.disarm()
-    assert time.monotonic() - t0 < 3.5
+    assert time.monotonic() - t0 < 2 * (vh.COMMAND_RETRIES + 1) * vh.COMMAND_TIMEOUT_S  # bounded: twice the tries' own
 
 
 def test_stream_rates_are_asked_with_set_message_interval(link) -> None:

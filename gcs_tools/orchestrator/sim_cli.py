@@ -16,25 +16,22 @@ import argparse
 import dataclasses
 import math
 import sys
-import time
 from collections.abc import Callable, Sequence
 from datetime import datetime
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
 from autopilot.control.gains import PRESETS
-from autopilot.gcs.link import MAX_INSTANCE
-from gcs_tools.runs.figures import make_figures
-from gcs_tools.runs.metrics import CHANNELS, compute_metrics, write_metrics
+from gcs_tools.orchestrator.report import ProgressLine, summary
+from gcs_tools.runs.metrics import compute_metrics, write_metrics
 from octo_core.airframe import AirframeError, load_airframe
+from octo_core.cases import DEFAULT_DURATION_S, PAPER_CASES, default_duration
 from octo_core.cli import CliError, run_command
+from octo_core.ports import MAX_INSTANCE
 from octo_core.timeseries import read_csv, write_csv
 
 PROG = "octo-sim"
-CASES = ("step", "circle")
-DEFAULT_DURATION_S = {"step": 20.0, "circle": 40.0}
-PROGRESS_INTERVAL_S = 0.2
-LOG_PROGRESS_INTERVAL_S = 5.0
+DURATIONS_TEXT = ", ".join(f"{seconds:g} for {case}" for case, seconds in DEFAULT_DURATION_S.items())
 
 Progress = Callable[[float, float], None]
 
@@ -91,7 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
         "demo", help="fly the paper's Case 1 (step) or Case 2 (circle)",
         description="Fly the paper's Case 1 (step) or Case 2 (circle); write timeseries.csv, "
                     "metrics.json and figures into --out.")
-    demo.add_argument("case", choices=CASES, help="step: Case 1, circle: Case 2")
+    demo.add_argument("case", choices=PAPER_CASES, help="step: Case 1, circle: Case 2")
     demo.add_argument("--in-process", action="store_true",
                       help="fly plant and controller in this process, no MAVLink (default: off: the "
                            "whole stack, the mission flown by the GCS script, telemetry from zenoh)")
@@ -105,7 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="output directory (default: runs/<YYYYmmdd-HHMMSS>-<case>/)")
     _add_plant_and_controller_options(demo)
     demo.add_argument("--duration", metavar="S", type=_positive_float, default=None,
-                      help="simulated seconds (default: 20 for step, 40 for circle)")
+                      help=f"simulated seconds (default: {DURATIONS_TEXT})")
     demo.add_argument("--plant-rate", metavar="HZ", type=_positive_float, default=1000.0,
                       help="plant (RK4) integration rate (default: %(default)g)")
     demo.add_argument("--control-rate", metavar="HZ", type=_positive_float, default=500.0,
@@ -124,7 +121,7 @@ def _add_hil_parser(sub: Any) -> None:
                     "cable (two ptys with the baud rate's byte-rate limit, latency, jitter and loss) "
                     "by default, or the plant alone on a real port with --sitl-serial. Checks the "
                     "link budget first and refuses rates the line cannot carry.")
-    hil.add_argument("case", choices=CASES, nargs="?", default="circle",
+    hil.add_argument("case", choices=PAPER_CASES, nargs="?", default="circle",
                      help="the paper case to fly (default: %(default)s)")
     hil.add_argument("--baud", metavar="BAUD", type=_positive_int, default=921600,
                      help="line rate, 8N1 (default: %(default)s)")
@@ -146,7 +143,7 @@ def _add_hil_parser(sub: Any) -> None:
                      help="octo-sitl catches up on at most MS it fell behind the clock; a longer stall of "
                           "this machine slips simulated time instead (default: %(default)g)")
     hil.add_argument("--duration", metavar="S", type=_positive_float, default=None,
-                     help="flight time (default: 20 for step, 40 for circle)")
+                     help=f"flight time (default: {DURATIONS_TEXT})")
     hil.add_argument("--profile", choices=("ideal", "realistic"), default="ideal",
                      help="plant model (default: %(default)s)")
     hil.add_argument("--gains", choices=("hil", "default", "paper"), default="hil",
@@ -229,9 +226,10 @@ def _add_up_parser(sub: Any) -> None:
                          "(lockstep only: as fast as the two processes go); ground-station timeouts count "
                          "wall time either way (default: 1, real time)")
     up.add_argument("--instance", metavar="N", type=_instance, default=0,
-                    help="offset every port by N but the ground stations' 14550 (every instance sends there, as "
-                         "PX4's do) and use system id 1 + N, for several vehicles; in lockstep its plant and "
-                         "autopilot share the N-th allowed CPU (default: %(default)s)")
+                    help="use instance N's ports (PX4 SITL's + N for 0..9; docs/GCS_LINK.md) but the ground "
+                         "stations' 14550 (every instance sends there, as PX4's do) and system id 1 + N, for "
+                         "several vehicles; in lockstep its plant and autopilot share the N-th allowed CPU "
+                         "(default: %(default)s)")
     up.add_argument("--no-bridge", dest="bridge", action="store_false",
                     help="no zenoh telemetry bridge (default: start it)")
     up.add_argument("--zenoh-connect", metavar="ENDPOINT", action="append", default=[],
@@ -242,8 +240,9 @@ def _add_up_parser(sub: Any) -> None:
 def up(args: argparse.Namespace) -> int:
     """`octo-sim up`."""
     from gcs_tools.orchestrator.sim_up import PortsBusy, run_up
-    from gcs_tools.orchestrator.stack import StackConfig, StackPorts, shared_lockstep_core
+    from gcs_tools.orchestrator.stack import StackConfig, shared_lockstep_core
     from gcs_tools.zenoh_bridge import zenoh_config
+    from octo_core.ports import StackPorts
 
     if args.realtime and math.isinf(args.speed):
         raise CliError("--speed max needs lockstep: drop --realtime, or give a number")
@@ -274,7 +273,7 @@ def make_config(args: argparse.Namespace) -> Any:
     return RunConfig(
         case=args.case, profile=args.profile, gains=args.gains, adapt=args.adapt,
         epsilon=args.epsilon, mass_scale=args.mass_scale, seed=args.seed,
-        duration=args.duration if args.duration is not None else DEFAULT_DURATION_S[args.case],
+        duration=args.duration if args.duration is not None else default_duration(args.case),
         plant_rate_hz=args.plant_rate, control_rate_hz=args.control_rate,
         airframe_path=args.airframe,
     )
@@ -307,76 +306,6 @@ def run_over_link(cfg: Any, out: Path, progress: Progress | None = None, realtim
         return fly(cfg, out, progress=progress, realtime=realtime)
     except ChildFailed as exc:
         raise CliError(str(exc)) from None
-
-
-class ProgressLine:
-    """`\\r`-updated progress on a terminal, at most every PROGRESS_INTERVAL_S; in a log, one
-    plain line every LOG_PROGRESS_INTERVAL_S (a long flight shows it is alive either way)."""
-
-    def __init__(self, stream: TextIO) -> None:
-        self.stream = stream
-        self.tty = stream.isatty()
-        self.enabled = True
-        self.start = time.perf_counter()
-        self.last = -math.inf
-        self.shown = False
-
-    def __call__(self, sim_s: float, total_s: float) -> None:
-        now = time.perf_counter()
-        interval = PROGRESS_INTERVAL_S if self.tty else LOG_PROGRESS_INTERVAL_S
-        if not self.enabled or now - self.last < interval:
-            return
-        self.last = now
-        wall = now - self.start
-        rtf = f"{sim_s / wall:6.1f}x" if wall > 0 else "   -"
-        pct = 100.0 * sim_s / total_s if total_s > 0 else 0.0
-        line = f"  sim {sim_s:7.2f} / {total_s:.1f} s  {pct:5.1f} %  wall {wall:6.2f} s  {rtf}"
-        self.stream.write(f"\r{line}" if self.tty else f"{line}\n")
-        self.stream.flush()
-        self.shown = True
-
-    def close(self) -> None:
-        if self.shown and self.tty:
-            self.stream.write("\n")
-            self.stream.flush()
-
-
-def _fmt(value: Any, spec: str, none: str = "never") -> str:
-    return none if value is None else format(value, spec)
-
-
-def summary(metrics: dict[str, Any]) -> str:
-    """A short plain-text table of the run's key figures."""
-    units = {"x": "m", "y": "m", "z": "m", "yaw": "rad"}
-    lines = [f"{'channel':<8} {'kind':<10} {'settling (s)':>12} {'peak (%)':>9} {'ss error':>10} {'final |e|':>10}"]
-    for ch in CHANNELS:
-        m = metrics["channels"][ch]
-        name = "altitude" if ch == "z" else ch
-        lines.append(f"{name:<8} {m['kind']:<10} {_fmt(m['settling_time_s'], '12.3f'):>12} "
-                     f"{_fmt(m['overshoot_pct'], '9.2f', '-'):>9} "
-                     f"{_fmt(m['steady_state_error'], '10.2e', '-'):>10} {_fmt(m['final_abs_error'], '10.2e', '-'):>10}"
-                     f"  {units[ch]}")
-    rms = metrics["rms_position_error_m"]
-    lines += [
-        "peak: a step's overshoot; for tracking and regulation the largest error, as % of the "
-        "channel's scale (metrics.json: overshoot_pct)",
-        f"RMS position error from {metrics['settle_window_start_s']:g} s: "
-        f"{_fmt(rms, '.3e', 'n/a (run ends before)')} m;  "
-        f"max |yaw error| {_fmt(metrics['max_yaw_error_rad'], '.3e', '-')} rad",
-        f"thrust range [{metrics['thrust_min_N']:.3f}, {metrics['thrust_max_N']:.3f}] N "
-        f"(limits [{metrics['thrust_limit_min_N']:.3f}, {metrics['thrust_limit_max_N']:.3f}]);  "
-        f"saturated {100 * metrics['saturated_fraction']:.2f} % of steps;  "
-        f"chatter {_fmt(metrics['chatter_N'], '.3e', '-')} N/step;  "
-        f"max tilt {_fmt(metrics['max_tilt_deg'], '.2f', '-')} deg",
-        f"simulated {metrics['sim_seconds']:.2f} s in {metrics['wall_seconds']:.2f} s wall: "
-        f"{_fmt(metrics['real_time_factor'], '.1f', '-')}x real time",
-    ]
-    phases = metrics.get("phases", {})
-    if any(phases.get(name, {}).get("start_s") is not None for name in ("takeoff", "landing")):
-        from gcs_tools.runs.metrics import describe_phases  # a mission flown from the ground and landed
-
-        lines.append(describe_phases(metrics) + " (RMS over each whole phase)")
-    return "\n".join(lines)
 
 
 def _default_out(case: str) -> Path:
@@ -448,6 +377,8 @@ def _fly_and_report(args: argparse.Namespace, cfg: Any, airframe: Any, out: Path
     metrics["airframe"] = {"name": result.airframe.name, "source": result.airframe.source}
     artefacts = [csv_path, write_metrics(out / "metrics.json", metrics)]
     if args.figures:
+        from gcs_tools.runs.figures import make_figures  # matplotlib: only a demo that draws pays its import
+
         artefacts += make_figures(csv_path, args.case, out, thrust_max_N=result.airframe.thrust_max_N)
     print(summary(metrics))
     print("wrote " + ", ".join(str(p) for p in artefacts))
