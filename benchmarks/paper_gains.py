@@ -2,12 +2,13 @@
 
 Flies both cases in-process with the `paper` preset and with one change at a time, and
 prints tilt, final error, RMS over the last half and chattering. Not a test: it documents
-why the tuned `default` preset exists (README "Gain presets").
+why the tuned `default` preset exists (docs/DESIGN.md §5).
 
     python benchmarks/paper_gains.py
 """
 from __future__ import annotations
 
+import argparse
 from dataclasses import replace
 
 import numpy as np
@@ -27,6 +28,7 @@ VARIANTS: dict[str, dict] = {
 
 
 def main() -> None:
+    argparse.ArgumentParser(description=__doc__.split("\n\n")[0]).parse_args()  # --help, no options
     print(f"{'variant':44s} {'case':6s} {'tilt max':>9s} {'final |e|':>10s} {'RMS 2nd half':>13s} {'chatter':>9s}")
     for name, over in VARIANTS.items():
         gains_mod.PRESETS["study"] = replace(gains_mod.PAPER, name="study", **over)
