@@ -33,6 +33,7 @@ from octo_core.airframe import AirframeError, load_airframe
 from octo_core.byte_links import open_link, parse_endpoint
 from octo_core.geodesy import DEFAULT_HOME, LocalTangentPlane, parse_home
 from octo_core.ports import MAX_INSTANCE, SIM_PORT
+from octo_core.rates import CONTROL_RATE_HZ
 from octo_core.sim_link_messages import AUTOPILOT_COMPID, AUTOPILOT_SYSID
 from octo_core.timeseries import write_csv
 from octo_core.transport import MavlinkPort, pin_to_cpu
@@ -70,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "state message (default: lockstep, answering each state)")
     p.add_argument("--speed", type=float, default=1.0, metavar="F",
                    help="with --realtime: the simulator's speed factor (default: %(default)s)")
-    p.add_argument("--rate", type=float, default=500.0, metavar="HZ",
+    p.add_argument("--rate", type=float, default=CONTROL_RATE_HZ, metavar="HZ",
                    help="control rate (default: %(default)g)")
     p.add_argument("--airframe", metavar="PATH", default=None,
                    help="airframe TOML, the controller's nominal model (default: the packaged paper airframe)")

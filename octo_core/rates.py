@@ -6,6 +6,9 @@ instants (docs/SITL.md, "The exchange").
 """
 from __future__ import annotations
 
+PHYSICS_RATE_HZ = 1000.0  # the plant's default RK4 rate (docs/DESIGN.md §3)
+CONTROL_RATE_HZ = 500.0  # the ABSMC's default rate, and the simulator link's default exchange rate
+
 
 def steps_per_period(fast_hz: float, slow_hz: float, fast_name: str, slow_name: str) -> int:
     """Steps of the `fast_hz` loop per step of the `slow_hz` one; ValueError (naming both

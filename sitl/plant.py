@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from octo_core.airframe import Airframe
+from octo_core.rates import PHYSICS_RATE_HZ
 from octo_core.state import VehicleState
 from sitl import dynamics as dyn
 
@@ -51,7 +52,7 @@ class Plant:
     """Coaxial octorotor with a ground plane; fixed-step RK4 at `rate_hz` (1 kHz default)."""
 
     def __init__(self, airframe: Airframe, profile: str = "ideal", seed: int = 0,
-                 mass_scale: float = 1.0, rate_hz: float = 1000.0) -> None:
+                 mass_scale: float = 1.0, rate_hz: float = PHYSICS_RATE_HZ) -> None:
         if profile not in PROFILES:
             raise ValueError(f"profile must be one of {PROFILES}, got {profile!r}")
         if not (mass_scale > 0 and np.isfinite(mass_scale)):

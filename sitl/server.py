@@ -18,12 +18,13 @@ from octo_core.airframe import AirframeError, load_airframe
 from octo_core.byte_links import open_link, parse_endpoint
 from octo_core.geodesy import DEFAULT_HOME, LocalTangentPlane, parse_home
 from octo_core.ports import SIM_PORT
+from octo_core.rates import PHYSICS_RATE_HZ
 from octo_core.sim_link_messages import SIM_COMPID, SIM_SYSID
 from octo_core.transport import MavlinkPort, pin_to_cpu
 from sitl.pacing import format_speed, parse_speed
 from sitl.sensors import ESC_RATE_HZ, GPS_RATE_HZ
 from sitl.server_loop import PROG, PlantLog, ServerOptions, SimulatorServer
-from sitl.session import PHYSICS_RATE_HZ, SENSOR_RATE_HZ, SessionConfig, SimulatorSession
+from sitl.session import SENSOR_RATE_HZ, SessionConfig, SimulatorSession
 
 DEFAULT_LISTEN = f"tcpin:127.0.0.1:{SIM_PORT}"
 PROFILES = ("ideal", "realistic")

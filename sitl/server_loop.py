@@ -20,6 +20,7 @@ from octo_core.byte_links import Endpoint
 from octo_core.geodesy import DEFAULT_HOME, Home
 from octo_core.loop_stats import RowBuffer
 from octo_core.protocol import HEARTBEAT_PERIOD_S
+from octo_core.rates import PHYSICS_RATE_HZ
 from octo_core.sim_link_messages import (
     MSG_ID_ESC_STATUS,
     MSG_ID_HIL_STATE_QUATERNION,
@@ -31,7 +32,7 @@ from octo_core.timeseries import FLOAT_FORMAT, TIMESERIES_COLUMNS
 from octo_core.transport import MavlinkPort, report_dropped
 from sitl.pacing import LockstepPacer
 from sitl.sensors import ESC_RATE_HZ, GPS_RATE_HZ
-from sitl.session import PHYSICS_RATE_HZ, SENSOR_RATE_HZ, SimulatorSession, TruthRow
+from sitl.session import SENSOR_RATE_HZ, SimulatorSession, TruthRow
 
 PROG = "octo-sitl"
 PROBLEM_CHECK_S = 0.5  # how often the status line looks for moved problem counters

@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from octo_core.airframe import Airframe
 from octo_core.geodesy import LocalTangentPlane
-from octo_core.rates import steps_per_period
+from octo_core.rates import CONTROL_RATE_HZ, PHYSICS_RATE_HZ, steps_per_period
 from octo_core.sim_link_messages import (
     MSG_ID_ESC_STATUS,
     MSG_ID_HIL_GPS,
@@ -30,8 +30,7 @@ from sitl import hil_messages as hil
 from sitl.hil_messages import ActuatorDecoder
 from sitl.sensors import BARO_RATE_HZ, ESC_RATE_HZ, GPS_RATE_HZ, MAG_RATE_HZ, SensorModel
 
-PHYSICS_RATE_HZ = 1000.0  # default physics rate
-SENSOR_RATE_HZ = 500.0  # default exchanges per simulated second: the controller's rate
+SENSOR_RATE_HZ = CONTROL_RATE_HZ  # default exchanges per simulated second: the controller's rate
 LANDED_REFRESH_USEC = 1_000_000  # EXTENDED_SYS_STATE at least once a simulated second
 STREAM_IDS = (MSG_ID_HIL_SENSOR, MSG_ID_HIL_GPS, MSG_ID_HIL_STATE_QUATERNION, MSG_ID_ODOMETRY,
               MSG_ID_ESC_STATUS)

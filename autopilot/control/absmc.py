@@ -63,6 +63,7 @@ from autopilot.control.references import Reference
 from octo_core.airframe import Airframe
 from octo_core.frames import euler_elements
 from octo_core.jit import kernel
+from octo_core.rates import CONTROL_RATE_HZ
 from octo_core.state import VehicleState
 
 STATUS_OK = 0
@@ -365,7 +366,7 @@ class ControlOutput:
 class AbsmcController:
     """Stateful wrapper around `absmc_step`: owns the nominal model, gains and memory."""
 
-    def __init__(self, airframe: Airframe, gains: Gains | str = "default", rate_hz: float = 500.0,
+    def __init__(self, airframe: Airframe, gains: Gains | str = "default", rate_hz: float = CONTROL_RATE_HZ,
                  adapt: bool = True, epsilon: float | None = None) -> None:
         base = preset(gains) if isinstance(gains, str) else gains
         self.gains = base.with_overrides(epsilon=epsilon, adapt=adapt)

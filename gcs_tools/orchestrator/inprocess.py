@@ -16,7 +16,7 @@ from autopilot.control.absmc import AbsmcController
 from autopilot.control.references import Trajectory, paper_case, sample_trajectory
 from octo_core.airframe import Airframe, load_airframe
 from octo_core.cases import PAPER_CASES, default_duration
-from octo_core.rates import steps_per_period
+from octo_core.rates import CONTROL_RATE_HZ, PHYSICS_RATE_HZ, steps_per_period
 from octo_core.timeseries import flight_columns
 from sitl.plant import Plant
 
@@ -33,8 +33,8 @@ class RunConfig:
     mass_scale: float = 1.0
     seed: int = 0
     duration: float | None = None
-    plant_rate_hz: float = 1000.0
-    control_rate_hz: float = 500.0
+    plant_rate_hz: float = PHYSICS_RATE_HZ
+    control_rate_hz: float = CONTROL_RATE_HZ
     airframe_path: str | None = None
 
     def resolved_duration(self) -> float:

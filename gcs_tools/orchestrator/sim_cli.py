@@ -28,6 +28,7 @@ from octo_core.airframe import AirframeError, load_airframe
 from octo_core.cases import DEFAULT_DURATION_S, PAPER_CASES, default_duration
 from octo_core.cli import CliError, run_command
 from octo_core.ports import MAX_INSTANCE
+from octo_core.rates import CONTROL_RATE_HZ, PHYSICS_RATE_HZ
 from octo_core.timeseries import read_csv, write_csv
 
 PROG = "octo-sim"
@@ -103,9 +104,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_plant_and_controller_options(demo)
     demo.add_argument("--duration", metavar="S", type=_positive_float, default=None,
                       help=f"simulated seconds (default: {DURATIONS_TEXT})")
-    demo.add_argument("--plant-rate", metavar="HZ", type=_positive_float, default=1000.0,
+    demo.add_argument("--plant-rate", metavar="HZ", type=_positive_float, default=PHYSICS_RATE_HZ,
                       help="plant (RK4) integration rate (default: %(default)g)")
-    demo.add_argument("--control-rate", metavar="HZ", type=_positive_float, default=500.0,
+    demo.add_argument("--control-rate", metavar="HZ", type=_positive_float, default=CONTROL_RATE_HZ,
                       help="controller rate, one time-series row per control step (default: %(default)g)")
     demo.add_argument("--no-figures", dest="figures", action="store_false",
                       help="skip the PNG figures (default: draw them)")
@@ -133,7 +134,7 @@ def _add_hil_parser(sub: Any) -> None:
                      help="probability that a MAVLink frame is lost on the line (default: %(default)s)")
     hil.add_argument("--sensor-rate", metavar="HZ", type=_positive_float, default=None,
                      help="state messages per second, dividing 1000 (default: the fastest the line carries)")
-    hil.add_argument("--control-rate", metavar="HZ", type=_positive_float, default=500.0,
+    hil.add_argument("--control-rate", metavar="HZ", type=_positive_float, default=CONTROL_RATE_HZ,
                      help="octo-autopilot's control rate, one actuator message each (default: %(default)g)")
     hil.add_argument("--esc-rate", metavar="HZ", type=_non_negative_float, default=50.0,
                      help="octo-sitl's ESC_STATUS rate, 0 = off (default: %(default)g)")

@@ -47,11 +47,11 @@ from gcs_tools.orchestrator.children import (
 )
 from gcs_tools.orchestrator.launcher import ChildSpec, Readiness, Stack
 from octo_core.cases import default_duration
+from octo_core.rates import CONTROL_RATE_HZ, PHYSICS_RATE_HZ
 from sitl.link_budget import FIT_UTILISATION, Budget, simulator_link
 from sitl.sensors import ESC_RATE_HZ, GPS_RATE_HZ
 from sitl.serial_line import LineModel, SerialLineEmulator
 
-PHYSICS_RATE_HZ = 1000.0
 HIL_RMS_TARGET_M = {"circle": 0.005, "step": 0.005}
 # State rates octo-sitl accepts: they divide the 1 kHz physics rate into whole microseconds.
 CANDIDATE_SENSOR_RATES = (500.0, 250.0, 200.0, 125.0, 100.0, 50.0, 40.0, 25.0, 20.0, 10.0, 8.0, 5.0, 4.0, 2.0, 1.0)
@@ -79,7 +79,7 @@ class HilConfig:
     loss: float = 0.01
     seed: int = 0
     sensor_rate_hz: float | None = None  # None: the fastest that fits the line
-    control_rate_hz: float = 500.0
+    control_rate_hz: float = CONTROL_RATE_HZ
     esc_rate_hz: float = ESC_RATE_HZ
     gps_rate_hz: float = GPS_RATE_HZ
     max_lag_ms: float = 100.0
