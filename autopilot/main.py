@@ -31,6 +31,7 @@ from autopilot.sim_link_loop import LinkRunner, LockstepRunner, RealtimeRunner
 from autopilot.vehicle.commander import Commander
 from octo_core.airframe import AirframeError, load_airframe
 from octo_core.byte_links import open_link, parse_endpoint
+from octo_core.cases import PAPER_CASES
 from octo_core.geodesy import DEFAULT_HOME, LocalTangentPlane, parse_home
 from octo_core.ports import MAX_INSTANCE, SIM_PORT
 from octo_core.rates import CONTROL_RATE_HZ
@@ -40,7 +41,6 @@ from octo_core.transport import MavlinkPort, pin_to_cpu
 
 PROG = "octo-autopilot"
 DEFAULT_SIM = f"tcp:127.0.0.1:{SIM_PORT}"
-DEMOS = ("step", "circle")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -50,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sim", default=DEFAULT_SIM, metavar="CONN",
                    help="simulator connection: tcp:HOST:PORT, udp:HOST:PORT, udpin:HOST:PORT, "
                         "serial:DEVICE:BAUD (default: %(default)s)")
-    p.add_argument("--demo", choices=DEMOS, default=None,
+    p.add_argument("--demo", choices=PAPER_CASES, default=None,
                    help="arm and fly the paper's Case 1 (step) or Case 2 (circle) from the first state, "
                         "without the GCS link (default: none, the GCS link decides)")
     p.add_argument("--gcs", action="append", default=None,

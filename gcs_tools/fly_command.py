@@ -31,11 +31,11 @@ from gcs_tools.cli_common import (
 from gcs_tools.transfers import CommandError, VehicleError, VehicleTimeout
 from gcs_tools.vehicle import ProgressEvent, Vehicle
 from gcs_tools.zenoh_bridge import TelemetryBridge
+from octo_core.cases import PAPER_CASES
 from octo_core.cli import CliError, Failed
 from octo_core.geodesy import DEFAULT_HOME
 
 PROGRESS_INTERVAL_S = 0.25
-CASES = ("step", "circle")
 LANDING_COMMANDS = (mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)
 ARMABLE_TIMEOUT_S = 30.0  # a vehicle still starting up (no state yet) is not armable: wait for it
 ARM_TRIES = 4  # an arm refused for a transient reason is tried again, this many tries in all ...
@@ -101,7 +101,7 @@ def _paper_mission(args: argparse.Namespace, vehicle: Vehicle) -> list[ms.Missio
 
 def cmd_fly(args: argparse.Namespace) -> int:
     # Bad options or a bad file fail before the vehicle is touched.
-    if args.mission in CASES:
+    if args.mission in PAPER_CASES:
         items = build_mission(args.mission, args, DEFAULT_HOME)
     else:
         given = [n for n in BUILDER_OPTIONS if getattr(args, n) is not None]
@@ -123,7 +123,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
             vehicle.listeners.append(lambda _m: bridge.tick())
         if vehicle.state.armed:
             raise Failed("the vehicle is armed already: land and disarm it before flying a new mission")
-        if args.mission in CASES and args.frame == "global":
+        if args.mission in PAPER_CASES and args.frame == "global":
             items = _paper_mission(args, vehicle)
         progress = FlyProgress(vehicle, items)
         vehicle.listeners.append(progress.tick)

@@ -45,6 +45,7 @@ from gcs_tools.ground_verbs import (
 )
 from gcs_tools.mission_commands import cmd_clear, cmd_download, cmd_mission, cmd_upload
 from gcs_tools.zenoh_commands import cmd_bridge, cmd_plot, cmd_record, cmd_watch
+from octo_core.cases import PAPER_CASES
 from octo_core.cli import run_command
 from octo_core.geodesy import DEFAULT_HOME, Home, parse_home
 from octo_core.ports import MAX_INSTANCE
@@ -274,7 +275,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("plot", help="draw the paper-style figures of a recording",
                        description="Draw the paper-style figures from DIR/timeseries.csv into DIR.")
     p.add_argument("dir", metavar="DIR", help="a directory with timeseries.csv (and metrics.json)")
-    p.add_argument("--case", choices=("step", "circle"), default=None,
+    p.add_argument("--case", choices=PAPER_CASES, default=None,
                    help="which figures (default: the case in DIR/metrics.json)")
     p.add_argument("--out", metavar="DIR", default=None, help="where to write the PNGs (default: DIR)")
     return parser

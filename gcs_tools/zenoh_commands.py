@@ -23,6 +23,7 @@ from gcs_tools.connection import LinkError, open_mavlink
 from gcs_tools.recorder import TLOG_NAME, TelemetryRecorder, TlogWriter, guess_case
 from gcs_tools.zenoh_bridge import TelemetryBridge, request_streams, run_bridge
 from octo_core.airframe import AirframeError, load_airframe
+from octo_core.cases import PAPER_CASES
 from octo_core.cli import CliError, Failed
 
 RECORD_LINGER_S = 0.2
@@ -263,7 +264,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
             raise CliError(f"{metrics_path}:{exc.lineno}: not valid JSON: {exc.msg}") from None
         case = case or metrics.get("case")
         thrust_max = metrics.get("thrust_limit_max_N")
-    if case not in ("step", "circle"):
+    if case not in PAPER_CASES:
         raise CliError(f"which figures? {metrics_path} names no case step or circle: give --case")
     try:
         paths = make_figures(csv_path, case, Path(args.out) if args.out else d, thrust_max_N=thrust_max)

@@ -11,6 +11,8 @@ from typing import Protocol
 
 import numpy as np
 
+from octo_core.cases import PAPER_CASES
+
 
 @dataclass
 class Reference:
@@ -109,8 +111,6 @@ class HoldReference:
     def at(self, t: float) -> Reference:
         return Reference(position=np.array(self.position, dtype=float), yaw=self.yaw)
 
-
-PAPER_CASES = ("step", "circle")
 
 
 def paper_case(case: str) -> Trajectory:

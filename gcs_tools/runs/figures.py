@@ -29,6 +29,7 @@ from matplotlib.ticker import MaxNLocator
 
 from gcs_tools.runs.metrics import flight_phases, rms_window, wrap_angle
 from octo_core.airframe import Airframe, AirframeError, load_airframe
+from octo_core.cases import PAPER_CASES
 from octo_core.timeseries import read_csv
 
 if TYPE_CHECKING:
@@ -36,7 +37,6 @@ if TYPE_CHECKING:
 
 DPI = 120
 MAX_POINTS = 2000  # per plotted line
-CASES = ("step", "circle")
 ERROR_FLOOR = 1e-9  # |e| drawn no lower than this on the log scale (an exact 0 has no logarithm)
 WINDOW_COLOUR = "tab:green"
 ARM_NAMES = {0: "front", 90: "right", 180: "rear", -180: "rear", -90: "left"}  # by bearing, deg (FRD)
@@ -309,8 +309,8 @@ def make_figures(csv_path: str | Path, case: str, out_dir: str | Path, thrust_ma
     whose coaxial pairs the thrust figure groups (default: the one they name, else the
     packaged one).
     """
-    if case not in CASES:
-        raise ValueError(f"unknown case '{case}', expected one of {CASES}")
+    if case not in PAPER_CASES:
+        raise ValueError(f"unknown case '{case}', expected one of {PAPER_CASES}")
     csv_path = Path(csv_path)
     c = read_csv(csv_path)
     out = Path(out_dir)
