@@ -20,7 +20,6 @@ Exit codes: 0 done, 1 the vehicle or the link failed (timeout, refusal, mission 
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -46,7 +45,7 @@ from gcs_tools.ground_verbs import (
 from gcs_tools.mission_commands import cmd_clear, cmd_download, cmd_mission, cmd_upload
 from gcs_tools.zenoh_commands import cmd_bridge, cmd_plot, cmd_record, cmd_watch
 from octo_core.cases import PAPER_CASES
-from octo_core.cli import run_command
+from octo_core.cli import checked_number, run_command
 from octo_core.geodesy import DEFAULT_HOME, Home, parse_home
 from octo_core.ports import MAX_INSTANCE
 from octo_core.protocol import ARM_FORCE_MAGIC
@@ -55,23 +54,11 @@ DEFAULT_FLY_TIMEOUT_S = 300.0
 DEFAULT_HEARTBEAT_TIMEOUT_S = 30.0
 
 
-def _number(kind: type, ok: Callable[[Any], bool], want: str) -> Callable[[str], Any]:
-    def parse(text: str) -> Any:
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be {want}, got {text!r}") from None
-        if not (math.isfinite(value) and ok(value)):
-            raise argparse.ArgumentTypeError(f"must be {want}, got {text!r}")
-        return value
-    return parse
-
-
-_positive = _number(float, lambda v: v > 0, "a positive number")
-_non_negative = _number(float, lambda v: v >= 0, "a number >= 0")
-_finite = _number(float, lambda v: True, "a number")
-_instance = _number(int, lambda v: 0 <= v <= MAX_INSTANCE, f"an integer in 0..{MAX_INSTANCE}")
-_sysid = _number(int, lambda v: 1 <= v <= 255, "a system id in 1..255")
+_positive = checked_number(float, lambda v: v > 0, "a positive number")
+_non_negative = checked_number(float, lambda v: v >= 0, "a number >= 0")
+_finite = checked_number(float, lambda v: True, "a number")
+_instance = checked_number(int, lambda v: 0 <= v <= MAX_INSTANCE, f"an integer in 0..{MAX_INSTANCE}")
+_sysid = checked_number(int, lambda v: 1 <= v <= 255, "a system id in 1..255")
 
 
 def _home(text: str) -> Home:

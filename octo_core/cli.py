@@ -6,8 +6,11 @@ succeed (exit 1); `run_command` reports either as one line on stderr, and Ctrl-C
 """
 from __future__ import annotations
 
+import argparse
+import math
 import sys
 from collections.abc import Callable
+from typing import Any
 
 EXIT_FAILED = 1
 EXIT_USAGE = 2
@@ -36,3 +39,17 @@ def run_command(prog: str, command: Callable[[], int]) -> int:
     except KeyboardInterrupt:
         print(f"\n{prog}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+
+
+def checked_number(kind: type, ok: Callable[[Any], bool], want: str) -> Callable[[str], Any]:
+    """An argparse `type`: the text as `kind` (int or float), finite and passing `ok`, or a
+    usage error naming `want` ("must be a positive number, got 'x'")."""
+    def parse(text: str) -> Any:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {want}, got {text!r}") from None
+        if not (math.isfinite(value) and ok(value)):
+            raise argparse.ArgumentTypeError(f"must be {want}, got {text!r}")
+        return value
+    return parse

@@ -26,7 +26,7 @@ from gcs_tools.orchestrator.report import ProgressLine, summary
 from gcs_tools.runs.metrics import compute_metrics, write_metrics
 from octo_core.airframe import AirframeError, load_airframe
 from octo_core.cases import DEFAULT_DURATION_S, PAPER_CASES, default_duration
-from octo_core.cli import CliError, run_command
+from octo_core.cli import CliError, checked_number, run_command
 from octo_core.ports import MAX_INSTANCE
 from octo_core.rates import CONTROL_RATE_HZ, PHYSICS_RATE_HZ
 from octo_core.timeseries import read_csv, write_csv
@@ -37,17 +37,6 @@ DURATIONS_TEXT = ", ".join(f"{seconds:g} for {case}" for case, seconds in DEFAUL
 Progress = Callable[[float, float], None]
 
 
-def _parse_number(text: str, kind: type, ok: Callable[[Any], bool], want: str) -> Any:
-    """argparse type helper: text as int or float, checked by ok, or a usage error naming want."""
-    try:
-        value = kind(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be {want}, got {text!r}") from None
-    if not (math.isfinite(value) and ok(value)):
-        raise argparse.ArgumentTypeError(f"must be {want}, got {text!r}")
-    return value
-
-
 def _speed(text: str) -> float:
     from sitl.pacing import parse_speed
     try:
@@ -56,28 +45,12 @@ def _speed(text: str) -> float:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def _positive_float(text: str) -> float:
-    return _parse_number(text, float, lambda v: v > 0, "a positive number")
-
-
-def _non_negative_float(text: str) -> float:
-    return _parse_number(text, float, lambda v: v >= 0, "a number >= 0")
-
-
-def _non_negative_int(text: str) -> int:
-    return _parse_number(text, int, lambda v: v >= 0, "an integer >= 0")
-
-
-def _positive_int(text: str) -> int:
-    return _parse_number(text, int, lambda v: v > 0, "a positive integer")
-
-
-def _probability(text: str) -> float:
-    return _parse_number(text, float, lambda v: 0 <= v < 1, "a probability in [0, 1)")
-
-
-def _instance(text: str) -> int:
-    return _parse_number(text, int, lambda v: 0 <= v <= MAX_INSTANCE, f"an integer in 0..{MAX_INSTANCE}")
+_positive_float = checked_number(float, lambda v: v > 0, "a positive number")
+_non_negative_float = checked_number(float, lambda v: v >= 0, "a number >= 0")
+_non_negative_int = checked_number(int, lambda v: v >= 0, "an integer >= 0")
+_positive_int = checked_number(int, lambda v: v > 0, "a positive integer")
+_probability = checked_number(float, lambda v: 0 <= v < 1, "a probability in [0, 1)")
+_instance = checked_number(int, lambda v: 0 <= v <= MAX_INSTANCE, f"an integer in 0..{MAX_INSTANCE}")
 
 
 def build_parser() -> argparse.ArgumentParser:
