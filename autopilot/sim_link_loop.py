@@ -25,9 +25,10 @@ GCS link accepts go to the simulator through the runner's `relay` (autopilot.sim
 sent from there, so in lockstep after the answer of the step being flown; the simulator's
 COMMAND_ACKs come back to it.
 
-After each answer the runner feeds its `RotorHealthMonitor` (autopilot.vehicle.rotor_health)
+After each answer the runner feeds its `RotorFaultDetection` (autopilot.vehicle.rotor_faults)
 the commanded rotor speeds and, when an ESC_STATUS came since the last answer, the reported
-ones; health changes go to the log and to the Commander (its STATUSTEXT, SYS_STATUS).
+ones; it reallocates over the healthy rotors, and the health changes go to the log and to the
+Commander (its STATUSTEXT, SYS_STATUS).
 """
 from __future__ import annotations
 
@@ -40,7 +41,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.flight_loop import FlightLoop, TickResult
 from autopilot.sim_link import FailureRelay, StateDecoder, StateSample, actuator_controls
-from autopilot.vehicle.rotor_health import RotorHealthMonitor
+from autopilot.vehicle.rotor_faults import RotorFaultDetection
 from octo_core.byte_links import TcpClientLink
 from octo_core.protocol import HEARTBEAT_PERIOD_S
 from octo_core.sim_link_messages import (
@@ -92,7 +93,7 @@ class LinkRunner:
         self._next_heartbeat = 0.0
         self._generation = -1
         self._last_answer: tuple[int, mavlink.MAVLink_hil_actuator_controls_message] | None = None
-        self.rotor_health = RotorHealthMonitor(loop.airframe)
+        self.rotor_faults = RotorFaultDetection(loop.controller)
         self._esc_seen: np.ndarray | None = None  # the decoder's rotor speeds at the last answer
 
     def stop(self, *_: object) -> None:
@@ -130,7 +131,7 @@ class LinkRunner:
                 self.log(f"connected to {link.describe()}")
             self._generation = link.generation
             self.decoder.reset_time()
-            self.rotor_health.reset()
+            self._rotors_changed(time.monotonic(), self.rotor_faults.reset())
             self._last_answer = None
             self._streams_trimmed = False
             self.loop.stats.restart_period()
@@ -156,7 +157,11 @@ class LinkRunner:
         speeds = self.decoder.rotor_speeds
         fresh = speeds is not self._esc_seen
         self._esc_seen = speeds
-        changes = self.rotor_health.update(t, motors if self.loop.armed else None, speeds if fresh else None)
+        self._rotors_changed(t, self.rotor_faults.after_tick(t, motors if self.loop.armed else None,
+                                                             speeds if fresh else None))
+
+    def _rotors_changed(self, t: float, changes: list[tuple[int, str]]) -> None:
+        """Health changes (already reallocated over) to the log and to the Commander."""
         for rotor, kind in changes:
             self.log(f"t={t:.3f} s: motor {rotor} " + (f"failure: {kind}" if kind else "healthy again"))
         if changes and self.loop.commander is not None:

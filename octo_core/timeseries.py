@@ -1,7 +1,9 @@
 """The flight time series: one row per control step, written as CSV with a header.
 
 The first columns are fixed (the flight-core contract); more columns may follow.
-SI units, NED, radians; T* are commanded rotor thrusts (N), w* actual rotor speeds (rad/s).
+SI units, NED, radians; T* are commanded rotor thrusts (N), w* actual rotor speeds (rad/s),
+eta* the efficiency the autopilot's allocation believes each rotor has (1 healthy, 0 taken
+out: autopilot.control.reconfiguration).
 
 Numbers are written with `%.12g`: 12 significant digits, so a position of up to 100 m
 round-trips to better than 1e-10 m, and integers (flags, status codes) print as integers.
@@ -31,6 +33,7 @@ EXTRA_COLUMNS: tuple[str, ...] = (
     "gamma_x", "gamma_y", "gamma_roll", "gamma_pitch", "gamma_z", "gamma_yaw",
     "T_cmd", "tau_roll", "tau_pitch", "tau_yaw",
     "landed", "status",
+    *(f"eta{i}" for i in range(1, 9)),
 )
 
 
@@ -55,7 +58,7 @@ def flight_columns(t: np.ndarray, state: np.ndarray, ref: np.ndarray, out: np.nd
     `state` is [pos3, vel3, quat4, rates3] (the Euler angles are derived here), `ref` the
     12-vector reference (position at 0-2, yaw at 9), `out` the controller's output vector
     cut by `layout` (AbsmcController.layout: thrusts, motor, att_ref, sliding, gammas,
-    wrench), `rotor_speeds` one column per rotor. The in-process runner and the autopilot's
+    wrench, efficiency), `rotor_speeds` one column per rotor. The in-process runner and the autopilot's
     recorder both build their files here, so the two cannot differ in layout.
     """
     n = rotor_speeds.shape[1]
@@ -87,6 +90,8 @@ def flight_columns(t: np.ndarray, state: np.ndarray, ref: np.ndarray, out: np.nd
         cols[name] = out[:, layout["wrench"]][:, j]
     cols["landed"] = landed
     cols["status"] = status
+    for k in range(n):
+        cols[f"eta{k + 1}"] = out[:, layout["efficiency"]][:, k]
     return cols
 
 

@@ -26,7 +26,8 @@ def test_round_trip_keeps_order_and_precision(tmp_path) -> None:
     assert abs(back["x"][0] - c["x"][0]) < 1e-9
     header = path.read_text().splitlines()[0]
     assert header.startswith(",".join(TIMESERIES_COLUMNS) + ",roll_ref")
-    assert path.read_text().splitlines()[1].split(",")[-2] == "1"  # flags stay integers
+    landed = list(c).index("landed")
+    assert path.read_text().splitlines()[1].split(",")[landed] == "1"  # flags stay integers
 
 
 def test_missing_or_misplaced_contract_column_is_named(tmp_path) -> None:

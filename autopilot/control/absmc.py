@@ -66,6 +66,7 @@ from autopilot.control.gains import (
     preset,
 )
 from autopilot.control.observer import N_OBS_MEM, OBS_FEEDFORWARD, observer_period
+from autopilot.control.reconfiguration import allocation_arrays
 from autopilot.control.references import Reference
 from octo_core.airframe import Airframe
 from octo_core.frames import euler_elements
@@ -98,7 +99,7 @@ LMA_HISTORY = 256
 def output_layout(n: int) -> dict[str, slice]:
     """Slices of the kernel's output vector for n rotors."""
     names = [("thrusts", n), ("motor", n), ("wrench", 4), ("sliding", 6), ("gammas", 6),
-             ("att_ref", 2), ("errors", 6)]
+             ("att_ref", 2), ("errors", 6), ("efficiency", n)]
     out, i = {}, 0
     for name, size in names:
         out[name] = slice(i, i + size)
@@ -186,6 +187,13 @@ def absmc_step(meas: np.ndarray, ref_in: np.ndarray, dt: float, gains: np.ndarra
             out[o_thr + i] = min(max(x_h, lo[i]), hi[i])
         _motor_commands(out[o_thr:o_thr + n], nom, out, o_mot)
         return STATUS_BAD_STATE
+
+    if hi.sum() <= 0.0:  # every rotor taken out (reconfiguration, §11.4): nothing to allocate
+        for i in range(n):
+            x5[i] = 0.0
+            out[o_thr + i] = 0.0
+        _motor_commands(x5, nom, out, o_mot)
+        return STATUS_SATURATED
 
     # --- state in the paper's coordinates -------------------------------------------
     qw, qx, qy, qz = meas[6], meas[7], meas[8], meas[9]
@@ -398,10 +406,12 @@ class AbsmcController:
                                  a.rotational_drag, a.gravity, a.thrust_coefficient,
                                  a.omega_min, a.omega_max,
                                  LAW_LINEAR_THRUST if a.command_law == "linear_thrust" else LAW_LINEAR_SPEED])
-        self.B = np.ascontiguousarray(a.effectiveness())
+        self.B_nominal = np.ascontiguousarray(a.effectiveness())
+        self.B = self.B_nominal
         self.Bpinv, self.B3pinv = pseudo_inverses(self.B)
         self.lo = np.full(a.n_rotors, a.thrust_min_N)
         self.hi = np.full(a.n_rotors, a.thrust_max_N)
+        self.rotor_efficiency = np.ones(a.n_rotors)  # what the allocation believes (§11.4)
         self.layout = output_layout(a.n_rotors)
         self.packed_gains = self.gains.pack()
         self.reset()
@@ -414,6 +424,19 @@ class AbsmcController:
         self.x5 = np.zeros(n)
         self.hist = np.zeros((6, LMA_HISTORY))
         self.out = np.zeros(self.layout["size"].start)
+        self.out[self.layout["efficiency"]] = self.rotor_efficiency  # the wrapper's, not the kernel's
+
+    def set_rotor_efficiency(self, efficiency: np.ndarray) -> None:
+        """Reallocate over the rotors that remain (autopilot.control.reconfiguration, docs/DESIGN.md
+        §11.4): η per rotor, 1 healthy, 0 failed. A removed rotor's thrust state drops to zero at
+        once; the thrust unit's error term brings the others to the wrench within 1/A3."""
+        a = self.airframe
+        arrays = allocation_arrays(self.B_nominal, efficiency, a.thrust_min_N, a.thrust_max_N)
+        self.B, self.Bpinv, self.B3pinv = arrays.B, arrays.Bpinv, arrays.B3pinv
+        self.lo, self.hi = arrays.lo, arrays.hi
+        self.rotor_efficiency = np.asarray(efficiency, dtype=float).copy()
+        self.out[self.layout["efficiency"]] = self.rotor_efficiency
+        self.x5[self.hi == 0.0] = 0.0
 
     @property
     def disturbance_estimate(self) -> np.ndarray:

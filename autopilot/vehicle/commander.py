@@ -284,7 +284,8 @@ class Commander:
 
     def rotor_health_changed(self, changes: list[tuple[int, str]]) -> None:
         """Rotors the ESC-telemetry monitor (autopilot.vehicle.rotor_health) found failed (kind)
-        or healthy again (""): held for SYS_STATUS, told once each by STATUSTEXT. No reaction yet."""
+        or healthy again (""): held for SYS_STATUS, told once each by STATUSTEXT. The runner's
+        detection (autopilot.vehicle.rotor_faults) has reallocated already."""
         for rotor, kind in changes:
             if kind:
                 self.failed_rotors[rotor] = kind

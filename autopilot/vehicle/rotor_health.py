@@ -11,7 +11,8 @@ held command. The autopilot does not know whether the motors lag (the realistic 
 not (the ideal one), so the residual is the distance to the nearer of the two models: the
 lagged one and the command itself. A rotor whose residual stays beyond RESIDUAL_FRACTION of
 ω_max for HOLD_S is failed and classified (`off`, `stuck`, `slow`, else `mismatch`); it
-recovers when the residual stays below CLEAR_FRACTION of ω_max for RECOVER_S.
+recovers when the residual stays below CLEAR_FRACTION of ω_max for RECOVER_S while it is
+commanded above the failure threshold (a rotor the reallocation has stopped stays failed).
 """
 from __future__ import annotations
 
@@ -61,11 +62,14 @@ class RotorHealthMonitor:
         self.tau = airframe.motor_time_constant_s
         self.threshold = RESIDUAL_FRACTION * airframe.omega_max
         self.clear_threshold = CLEAR_FRACTION * airframe.omega_max
+        self.kinds: list[str] = []
         self.reset()
 
-    def reset(self) -> None:
-        """Forget everything (a new flight, a new simulator clock)."""
+    def reset(self) -> list[tuple[int, str]]:
+        """Forget everything (a new flight, a new simulator clock); returns the failed rotors it
+        forgot as changes to HEALTHY, so that the caller's view (and allocation) starts over too."""
         n = self.n
+        forgotten = [(i + 1, HEALTHY) for i, kind in enumerate(self.kinds) if kind != HEALTHY]
         self.t_model: float | None = None  # the time of `lagged`; commands queued from it on
         self._queue_t: list[float] = []
         self._queue_u: list[np.ndarray | None] = []
@@ -75,7 +79,7 @@ class RotorHealthMonitor:
         self.t_report: float | None = None
         self.reported = np.zeros(n)
         self._integral_at_report = np.zeros(n)
-        self.kinds: list[str] = [HEALTHY] * n
+        self.kinds = [HEALTHY] * n
         self.failing_since = np.full(n, math.nan)
         self.clear_since = np.full(n, math.nan)
         self._stuck_reference = np.zeros(n)
@@ -83,6 +87,7 @@ class RotorHealthMonitor:
         self._sxx = np.zeros(n)
         self._sxy = np.zeros(n)
         self.tau_estimate = np.full(n, math.nan)
+        return forgotten
 
     def health(self, t: float) -> RotorHealth:
         known = self.t_report is not None and t - self.t_report <= STALE_S
@@ -97,9 +102,9 @@ class RotorHealthMonitor:
 
         Cheap between reports: the commands are queued and the lag is integrated over them
         when a report comes (or the queue is long)."""
-        if self.t_model is not None and t < self._queue_t[-1]:
-            self.reset()  # the clock went back: a new flight
         changes: list[tuple[int, str]] = []
+        if self.t_model is not None and t < self._queue_t[-1]:
+            changes = self.reset()  # the clock went back: a new flight
         if self.t_model is None:
             self.t_model = t
         elif reported is not None or len(self._queue_t) >= FLUSH_EVERY:
@@ -172,8 +177,9 @@ class RotorHealthMonitor:
             if self.kinds[i] == HEALTHY:
                 self.tau_estimate[i] = math.nan
                 continue
-            if residual[i] >= self.clear_threshold:
-                self.clear_since[i] = math.nan
+            if residual[i] >= self.clear_threshold or self.held[i] < self.threshold:
+                self.clear_since[i] = math.nan  # not healthy, or not exercised: a rotor the
+                # reallocation stopped (docs/DESIGN.md §11.4) gives no evidence of recovery
             elif math.isnan(self.clear_since[i]):
                 self.clear_since[i] = t
             elif t - self.clear_since[i] >= RECOVER_S - 1e-9:

@@ -3,6 +3,9 @@
 Each control tick k (t_k = k Δt_c): the controller reads the plant's estimate and the
 reference at t_k, and its motor commands are held over the next Δt_c / Δt_p physics steps.
 The MAVLink lockstep link reproduces exactly this sequence, so both give the same flight.
+After each tick the rotor-fault detection (autopilot.vehicle.rotor_faults) sees the motor
+commands and, every tick the simulator link would carry an ESC_STATUS, the plant's rotor speeds
+in its rpm, and reallocates over the healthy rotors as the autopilot does behind the link.
 The plant flies the run's scenario (RunConfig.scenario, sitl.scenario_file), and each row
 ends with the plant's truth about its world at t_k (`world_columns`: wind, rotor faults,
 crash), zeros in the calm world, so that every in-process file has one layout.
@@ -18,12 +21,15 @@ import numpy as np
 
 from autopilot.control.absmc import AbsmcController
 from autopilot.control.references import Trajectory, paper_case, sample_trajectory
+from autopilot.vehicle.rotor_faults import RotorFaultDetection
 from octo_core.airframe import Airframe, load_airframe
 from octo_core.cases import PAPER_CASES, default_duration
 from octo_core.rates import CONTROL_RATE_HZ, PHYSICS_RATE_HZ, steps_per_period
+from octo_core.sim_link_messages import rad_s_from_rpm, rpm_from_rad_s
 from octo_core.timeseries import flight_columns, world_columns
 from sitl.plant import Plant
 from sitl.scenario_file import load_scenario
+from sitl.sensors import ESC_RATE_HZ
 
 MISSION = "mission"  # the case name of a flight of a mission file (RunConfig.mission)
 
@@ -97,6 +103,18 @@ def flight_plant(cfg: RunConfig, airframe: Airframe) -> Plant:
                  rate_hz=cfg.plant_rate_hz, scenario=scenario)
 
 
+def esc_every(cfg: RunConfig) -> int:
+    """Ticks between two ESC reports: the simulator link's default ESC_STATUS interval."""
+    return max(1, int(round(cfg.control_rate_hz / ESC_RATE_HZ)))
+
+
+def esc_report(plant: Plant, k: int, every: int) -> np.ndarray | None:
+    """The rotor speeds (rad/s) an ESC_STATUS would carry at tick k, in its whole rpm; None between reports."""
+    if k % every:
+        return None
+    return rad_s_from_rpm(rpm_from_rad_s(plant.rotor_speeds))
+
+
 def with_world(columns: dict[str, np.ndarray], world: np.ndarray, n_rotors: int) -> dict[str, np.ndarray]:
     """The flight's columns, then `world_columns` from the per-tick rows of `Plant.world_row()`."""
     columns.update(zip(world_columns(n_rotors), world.T))
@@ -119,6 +137,7 @@ def run_in_process(cfg: RunConfig, progress: Callable[[float, float], None] | No
     n_ticks = int(round(duration * cfg.control_rate_hz)) + 1
     n = airframe.n_rotors
     L = ctl.layout
+    faults, every = RotorFaultDetection(ctl), esc_every(cfg)
 
     # Preallocated logs; Euler angles are derived after the loop.
     t_log = np.empty(n_ticks)
@@ -142,7 +161,9 @@ def run_in_process(cfg: RunConfig, progress: Callable[[float, float], None] | No
         world_log[k] = plant.world_row()
         status_log[k] = ctl.update_array(plant.measured_array(), ref_log[k], dt_c)
         out_log[k] = ctl.out
-        plant.step(ctl.out[L["motor"]], n_sub)
+        motors = ctl.out[L["motor"]]
+        faults.after_tick(t, motors, esc_report(plant, k, every))
+        plant.step(motors, n_sub)
         if progress is not None and t >= next_report:
             progress(t, duration)
             next_report = t + 0.5

@@ -10,7 +10,8 @@ commander checks it), arm once the pre-arm checks pass, start the mission, comma
 when the mission ends in the air, disarm once landed. In place of the simulator link the
 plant's state goes to the loop directly and its motor commands come back the same tick, as in
 the case runner (gcs_tools.orchestrator.inprocess), whose files it writes (the plant's world
-columns included). The run ends once landed and disarmed, at `--duration`, CRASH_TAIL_S after
+columns included) and whose ESC reports feed the rotor-fault detection (its changes go to the
+commander as the link runner's do). The run ends once landed and disarmed, at `--duration`, CRASH_TAIL_S after
 a crash, or at MISSION_TIME_LIMIT_S.
 
 What differs from the whole stack, and why the two trajectories agree only to a tolerance
@@ -37,8 +38,17 @@ from autopilot.vehicle import feasibility
 from autopilot.vehicle.commander import Commander
 from autopilot.vehicle.mission import MissionItem, validate_item
 from autopilot.vehicle.phases import FlightSettings
+from autopilot.vehicle.rotor_faults import RotorFaultDetection
 from gcs_tools.mission_files import read_mission
-from gcs_tools.orchestrator.inprocess import RunConfig, RunResult, flight_airframe, flight_plant, with_world
+from gcs_tools.orchestrator.inprocess import (
+    RunConfig,
+    RunResult,
+    esc_every,
+    esc_report,
+    flight_airframe,
+    flight_plant,
+    with_world,
+)
 from octo_core.geodesy import DEFAULT_HOME, LocalTangentPlane
 from octo_core.loop_stats import RowBuffer
 from octo_core.timeseries import flight_columns, world_columns
@@ -137,6 +147,7 @@ def run_mission_in_process(cfg: RunConfig, progress: Callable[[float, float], No
     commander = Commander(ctl, ltp, clock=lambda: clock[0])
     loop = FlightLoop(airframe, ctl, cfg.control_rate_hz, commander=commander)
     script = GroundScript(commander, items)
+    faults, every = RotorFaultDetection(ctl), esc_every(cfg)
     limit = MISSION_TIME_LIMIT_S if cfg.duration is None else float(cfg.duration)
     n_ticks = int(round(limit * cfg.control_rate_hz)) + 1
     n, n_out = airframe.n_rotors, ctl.out.shape[0]
@@ -162,6 +173,9 @@ def run_mission_in_process(cfg: RunConfig, progress: Callable[[float, float], No
         row[i_ref:i_out] = commander.current_reference()
         row[i_out:i_out + n_out] = ctl.out
         row[-1] = result.status
+        changes = faults.after_tick(t, result.motors if commander.armed else None, esc_report(plant, k, every))
+        if changes:
+            commander.rotor_health_changed(changes)
         commander.outbox.clear()  # the events a GCS would hear: nobody listens here
         plant.step(result.motors, n_sub)
         if progress is not None and t >= next_report:

@@ -61,7 +61,8 @@ before it); ``rms_window_s`` is that window [start, end] in t. ``max_yaw_error_r
 yaw)|. ``thrust_min_N`` / ``thrust_max_N``: the extreme commanded thrusts over T1..T8
 (the rotor limits are ``thrust_limit_min_N`` / ``thrust_limit_max_N``).
 ``saturated_fraction``: fraction of control steps where any commanded T_i is within
-1e-6 * limit_max of either limit. ``chatter_N``: mean |T_i[k] - T_i[k-1]| over the rotors
+1e-6 * limit_max of either limit (a rotor the allocation has taken out, eta_i = 0, is not
+counted). ``chatter_N``: mean |T_i[k] - T_i[k-1]| over the rotors
 and the control steps of the last half of the run (k and k-1 both in it). ``max_tilt_deg``:
 max acos(cos(roll) cos(pitch)). ``final_abs_roll_rad`` / ``final_abs_pitch_rad`` at the last
 sample. ``sim_seconds`` = t[-1] - t[0]; ``control_period_s`` the median sample spacing;
@@ -78,8 +79,9 @@ spectral density integrated over those frequencies). ``chatter_hf_fraction`` and
 a command that barely moves can have most of its tiny power up high. Null when the series
 has no u columns or its Nyquist frequency is not above the cut-off.
 
-How far the flight strayed and whether it crashed (``max_excursion_m``,
-``time_outside_tube_s``, ``crashed``, ``crash_time_s``, ``crash_reason``): gcs_tools.runs.outcome.
+How far the flight strayed, whether it crashed and how its rotor faults were isolated
+(``max_excursion_m``, ``time_outside_tube_s``, ``crashed``, ``crash_time_s``, ``crash_reason``,
+``rotor_faults``, ``rms_after_fault_m``): gcs_tools.runs.outcome.
 
 A value that cannot be computed (NaN in the data, an empty window) is written as null.
 """
@@ -94,7 +96,7 @@ from typing import Any
 import numpy as np
 from scipy.signal import welch
 
-from gcs_tools.runs.outcome import crash_metrics, excursion_metrics
+from gcs_tools.runs.outcome import crash_metrics, excursion_metrics, fault_metrics
 
 SETTLE_BAND = 0.02  # settling band as a fraction of the channel's scale
 MIN_SCALE = 0.05  # m or rad: smallest scale, so the tightest band is 1e-3 absolute
@@ -338,7 +340,11 @@ def compute_metrics(columns: Mapping[str, np.ndarray], *, case: str, profile: st
 
     thrusts = np.column_stack([c[name] for name in THRUST_COLUMNS])
     sat_tol = SATURATION_TOLERANCE * thrust_max_N
-    saturated = np.any((thrusts <= thrust_min_N + sat_tol) | (thrusts >= thrust_max_N - sat_tol), axis=1)
+    at_limit = (thrusts <= thrust_min_N + sat_tol) | (thrusts >= thrust_max_N - sat_tol)
+    eta_names = [f"eta{i}" for i in range(1, len(THRUST_COLUMNS) + 1)]
+    if all(name in c for name in eta_names):  # a rotor taken out of the allocation is not saturated
+        at_limit &= np.column_stack([c[name] for name in eta_names]) > 0.0
+    saturated = np.any(at_limit, axis=1)
     half = t >= t[0] + 0.5 * (t[-1] - t[0])
     chatter = float(np.mean(np.abs(np.diff(thrusts[half], axis=0)))) if half.sum() >= 2 else None
     motor_names = motor_command_columns(c)
@@ -382,6 +388,7 @@ def compute_metrics(columns: Mapping[str, np.ndarray], *, case: str, profile: st
         **excursion_metrics(all_t, err, (m0, flight_end),
                             m0 + int(np.searchsorted(t, t[0] + settle_window_start_s - 1e-9))),
         **crash_metrics(columns, plant, plant_time_offset_s),
+        **fault_metrics(columns, err, flight_end, plant, plant_time_offset_s, len(THRUST_COLUMNS)),
     })
     if plant is not None:  # the plant's clock at the series' t = 0: a scenario's times are the plant's
         metrics["plant_time_offset_s"] = float(plant_time_offset_s)

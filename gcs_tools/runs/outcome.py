@@ -26,6 +26,15 @@ series when it carries them (in-process), else from the plant's own log, plant.c
 and stack runs), whose clock is the plant's: its t minus ``plant_time_offset_s`` (the plant's
 time at the series' t = 0) puts the crash on the series' clock. ``crash_source`` names the
 file; all four are null when neither carries the columns (a recording from zenoh alone).
+
+Rotor faults (docs/DESIGN.md §11.4). ``rotor_faults``: one entry per rotor the plant failed
+(its ``fault<i>`` column nonzero, from the series or plant.csv as for the crash), with
+``onset_s`` (the first faulty row, on the series' clock), ``isolated_s`` (the first row from
+the onset on whose ``eta<i>`` column, the autopilot's belief, is below 1; null when never, or
+when the series has no eta columns) and ``isolation_latency_s`` (their difference).
+``first_fault_s`` is the earliest onset (null without faults); ``max_excursion_after_fault_m``
+the largest position error from it to the flight's end, and ``rms_after_fault_m`` the RMS
+error from FAULT_SETTLE_S after it to the flight's end (the targets' "from 5 s after the fault").
 """
 from __future__ import annotations
 
@@ -44,6 +53,7 @@ from octo_core.faults import crash_reason_name
 # realistic one); the faults issue 10 measured leave it (1.5 m off the circle under a 10 N
 # push, 3.3 m with a rotor off).
 TUBE_RADIUS_M = 0.5
+FAULT_SETTLE_S = 5.0  # the post-fault RMS window starts this long after the first fault
 
 
 def _excursion(t: np.ndarray, err: np.ndarray, a: int, b: int) -> tuple[float | None, float]:
@@ -69,12 +79,11 @@ def crash_metrics(columns: Mapping[str, np.ndarray], plant: Mapping[str, np.ndar
                   plant_time_offset_s: float = 0.0) -> dict[str, Any]:
     """crashed, crash_time_s, crash_reason and crash_source from the series' `crashed` and
     `crash_reason` columns, or else from plant.csv's (module docstring)."""
-    if "crashed" in columns:
-        source, rows, offset = "timeseries", columns, 0.0
-    elif plant is not None and "crashed" in plant:
-        source, rows, offset = "plant", plant, float(plant_time_offset_s)
-    else:
+    found = _world_source(columns, plant, plant_time_offset_s, "crashed")
+    if found is None:
         return {"crashed": None, "crash_time_s": None, "crash_reason": None, "crash_source": None}
+    rows, offset = found
+    source = "timeseries" if rows is columns else "plant"
     hit = np.flatnonzero(np.asarray(rows["crashed"], float) == 1.0)
     if not hit.size:
         return {"crashed": False, "crash_time_s": None, "crash_reason": "", "crash_source": source}
@@ -83,6 +92,55 @@ def crash_metrics(columns: Mapping[str, np.ndarray], plant: Mapping[str, np.ndar
     return {"crashed": True, "crash_time_s": float(rows["t"][k]) - offset,
             "crash_reason": crash_reason_name(int(code)) if math.isfinite(code) else "",
             "crash_source": source}
+
+
+def _world_source(columns: Mapping[str, np.ndarray], plant: Mapping[str, np.ndarray] | None,
+                  offset_s: float, name: str) -> tuple[Mapping[str, np.ndarray], float] | None:
+    """The rows carrying world column `name` and the offset to the series' clock (module docstring)."""
+    if name in columns:
+        return columns, 0.0
+    if plant is not None and name in plant:
+        return plant, float(offset_s)
+    return None
+
+
+def fault_metrics(columns: Mapping[str, np.ndarray], err: np.ndarray, flight_end: int,
+                  plant: Mapping[str, np.ndarray] | None = None, plant_time_offset_s: float = 0.0,
+                  n_rotors: int = 8) -> dict[str, Any]:
+    """rotor_faults, first_fault_s, max_excursion_after_fault_m and rms_after_fault_m (module
+    docstring) from the fault columns, the eta columns and the position error `err` per row."""
+    t = np.asarray(columns["t"], float)
+    faults: list[dict[str, Any]] = []
+    onsets: list[float] = []
+    for i in range(1, n_rotors + 1):
+        found = _world_source(columns, plant, plant_time_offset_s, f"fault{i}")
+        if found is None:
+            continue
+        rows, offset = found
+        hit = np.flatnonzero(np.asarray(rows[f"fault{i}"], float) != 0.0)
+        if not hit.size:
+            continue
+        onset = float(rows["t"][hit[0]]) - offset
+        isolated = None
+        if f"eta{i}" in columns:
+            after = np.flatnonzero((t >= onset - 1e-9) & (np.asarray(columns[f"eta{i}"], float) < 1.0))
+            isolated = float(t[after[0]]) if after.size else None
+        onsets.append(onset)
+        faults.append({"rotor": i, "onset_s": onset, "isolated_s": isolated,
+                       "isolation_latency_s": None if isolated is None else isolated - onset})
+    out: dict[str, Any] = {"rotor_faults": faults, "first_fault_s": None,
+                           "max_excursion_after_fault_m": None, "rms_after_fault_m": None}
+    if not faults:
+        return out
+    first = min(onsets)
+    out["first_fault_s"] = first
+    rows_after = np.flatnonzero(t[:flight_end] >= first - 1e-9)
+    if rows_after.size:
+        out["max_excursion_after_fault_m"] = float(np.max(err[rows_after]))
+    settled = np.flatnonzero(t[:flight_end] >= first + FAULT_SETTLE_S - 1e-9)
+    if settled.size:
+        out["rms_after_fault_m"] = math.sqrt(float(np.mean(err[settled] ** 2)))
+    return out
 
 
 def read_plant_log(path: str | Path) -> dict[str, np.ndarray] | None:
