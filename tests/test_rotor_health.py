@@ -151,6 +151,20 @@ def test_recovery_after_ok():
     assert monitor.health(3.0).failed() == {}
 
 
+def test_a_rotor_the_reallocation_stopped_stays_failed():
+    """Once rotor 3 is out of the allocation it is commanded 0 and reports 0: no evidence of health,
+    so no recovery (docs/DESIGN.md §11.4), until it is commanded again and follows."""
+    def stopped_after_detection(t: float) -> np.ndarray:
+        command = hover_wobble(t)
+        if 1.1 <= t < 2.5:
+            command[2] = 0.0
+        return command
+
+    changes, _ = fly(TAU, stopped_after_detection, 3.5, events=[(1.0, 3, "off", 1.0), (2.0, 3, "ok", 1.0)])
+    assert [(r, k) for _, r, k in changes] == [(3, "off"), (3, HEALTHY)]
+    assert changes[1][0] >= 2.5 + RECOVER_S  # only once exercised again, not at 2.0 + RECOVER_S
+
+
 def test_no_chatter_on_a_marginal_rotor():
     """A failed rotor whose residual wanders between the clear and the failure thresholds stays
     failed (the hysteresis): one detection, no flapping."""
