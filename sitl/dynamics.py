@@ -29,6 +29,7 @@ import numpy as np
 from octo_core.faults import CRASH_REASON_CODE
 from octo_core.frames import euler_elements, rotation_matrix
 from octo_core.jit import kernel
+from octo_core.motor_law import LAW_LINEAR_SPEED, LAW_LINEAR_THRUST, command_speeds
 from sitl.wind import A_SPEED, AIR_PARAMS, steady_wind_ned
 
 STATE_POS = 0
@@ -45,8 +46,6 @@ N_RIGID = 13
 (P_MASS, P_JXX, P_JYY, P_JZZ, P_KT, P_KR, P_G, P_K, P_B, P_WMIN, P_WMAX, P_JROT, P_LAW,
  P_DRAG, P_KD, P_FDX, P_FDY, P_FDZ, P_AIR) = range(19)
 N_PARAMS = P_AIR + AIR_PARAMS
-# Motor command laws (airframe `command_law`): rotor speed or rotor thrust linear in u.
-LAW_LINEAR_SPEED, LAW_LINEAR_THRUST = 0.0, 1.0
 # Columns of the per-rotor geometry array: position from the centre of mass (body FRD, m),
 # spin sign, thrust factor c_i, torque factor d_i, motor time constant τ_i (s).
 G_X, G_Y, G_Z, G_SPIN, G_THRUST, G_TORQUE, G_TAU = range(7)
@@ -80,22 +79,10 @@ def pack_parameters(mass: float, inertia: tuple[float, float, float], kt: float,
 
 @kernel
 def speed_command(u: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Rotor-speed commands for normalised motor commands u (clipped to [0, 1]) under the command law.
-
-    linear_speed: ω = ω_min + u (ω_max − ω_min) (Gazebo motor model, RotorPy);
-    linear_thrust: k ω² = T_min + u (T_max − T_min) (PX4 SIH, jMAVSim). A non-finite u gives 0.
-    """
+    """Rotor-speed commands for normalised motor commands u under the airframe's command law
+    (octo_core.motor_law)."""
     out = np.empty(u.shape[0])
-    wmin, wmax = p[P_WMIN], p[P_WMAX]
-    for i in range(u.shape[0]):
-        ui = u[i]
-        if not math.isfinite(ui):
-            ui = 0.0
-        ui = min(max(ui, 0.0), 1.0)
-        if p[P_LAW] == LAW_LINEAR_THRUST:
-            out[i] = math.sqrt(wmin * wmin + ui * (wmax * wmax - wmin * wmin))
-        else:
-            out[i] = wmin + ui * (wmax - wmin)
+    command_speeds(u, p[P_LAW], p[P_WMIN], p[P_WMAX], out)
     return out
 
 

@@ -71,6 +71,7 @@ from autopilot.control.references import Reference
 from octo_core.airframe import Airframe
 from octo_core.frames import euler_elements
 from octo_core.jit import kernel
+from octo_core.motor_law import LAW_LINEAR_SPEED, LAW_LINEAR_THRUST
 from octo_core.rates import CONTROL_RATE_HZ
 from octo_core.state import VehicleState
 
@@ -82,7 +83,6 @@ STATUS_TILT_LIMITED = 8
 
 # Nominal model vector (what the controller believes about the vehicle).
 N_MASS, N_JXX, N_JYY, N_JZZ, N_KT, N_KR, N_G, N_K, N_WMIN, N_WMAX, N_LAW = range(11)
-LAW_LINEAR_SPEED, LAW_LINEAR_THRUST = 0.0, 1.0
 
 # Scalar memory.
 M_INIT, M_FILT, M_WPREV, M_NHIST, M_REF, M_HASREF, M_OBS = 0, 1, 5, 9, 10, 22, 23

@@ -22,6 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from octo_core.airframe import Airframe
+from octo_core.jit import kernel
+from octo_core.motor_law import LAW_LINEAR_SPEED, LAW_LINEAR_THRUST, command_speeds
 
 RESIDUAL_FRACTION = 0.05  # a failure residual, of ω_max
 CLEAR_FRACTION = 0.025  # a healthy residual (hysteresis), of ω_max
@@ -31,10 +33,10 @@ STALE_S = 0.1  # no ESC telemetry for this long: health unknown
 OFF_FRACTION = 0.3  # `off`: the reported speed is below this fraction of the expected one
 STUCK_TOLERANCE_RAD_S = 2.0  # `stuck`: the reported speed moves less than this while failing
 SLOW_FACTOR = 2.0  # `slow`: the estimated time constant exceeds the airframe's times this
-FLUSH_EVERY = 64  # commands queued at most between two integrations of the lag
 
 HEALTHY = ""
 FAULT_KINDS = ("off", "stuck", "slow", "mismatch")
+FLUSH_EVERY = 64  # commands buffered at most between two integrations of the lag
 
 
 @dataclass(frozen=True)
@@ -51,15 +53,48 @@ class RotorHealth:
         return {i + 1: k for i, k in enumerate(self.kinds) if k != HEALTHY}
 
 
+@kernel
+def integrate_commands(lagged: np.ndarray, held: np.ndarray, integral: np.ndarray, times: np.ndarray,
+                       commands: np.ndarray, count: int, t: float, tau: float, law: float, wmin: float,
+                       wmax: float) -> None:
+    """The expected speeds at t, in place, from the `count` commands held from times[j] on (a NaN
+    row: motors stopped): per held segment the exact first-order lag (docs/DESIGN.md §10.4)
+    ω ← ω_c + (ω − ω_c) e^(−dt/τ) (ω = ω_c for τ = 0), and ∫ ω_c dt; `held` ends as the last
+    segment's commanded speed (the lag-free model)."""
+    for j in range(count):
+        if math.isnan(commands[j, 0]):
+            held[:] = 0.0
+        else:
+            command_speeds(commands[j], law, wmin, wmax, held)
+        dt = (times[j + 1] if j + 1 < count else t) - times[j]
+        decay = math.exp(-dt / tau) if tau > 0.0 else 0.0
+        for i in range(lagged.shape[0]):
+            lagged[i] = held[i] + (lagged[i] - held[i]) * decay
+            integral[i] += held[i] * dt
+
+
+@kernel
+def largest_residual(lagged: np.ndarray, held: np.ndarray, reported: np.ndarray) -> float:
+    """max over rotors of the distance from the report to the nearer model (lagged or lag-free);
+    inf when a report is not finite."""
+    worst = 0.0
+    for i in range(reported.shape[0]):
+        r = reported[i]
+        if not math.isfinite(r):
+            return math.inf
+        worst = max(worst, min(abs(lagged[i] - r), abs(held[i] - r)))
+    return worst
+
+
 class RotorHealthMonitor:
     """Detects and isolates `off`, `stuck` and `slow` rotors from commanded and reported speeds."""
 
     def __init__(self, airframe: Airframe) -> None:
-        self._airframe = airframe
         self.n = airframe.n_rotors
         self.omega_min = airframe.omega_min
         self.omega_max = airframe.omega_max
         self.tau = airframe.motor_time_constant_s
+        self._law = LAW_LINEAR_THRUST if airframe.command_law == "linear_thrust" else LAW_LINEAR_SPEED
         self.threshold = RESIDUAL_FRACTION * airframe.omega_max
         self.clear_threshold = CLEAR_FRACTION * airframe.omega_max
         self.kinds: list[str] = []
@@ -70,9 +105,11 @@ class RotorHealthMonitor:
         forgot as changes to HEALTHY, so that the caller's view (and allocation) starts over too."""
         n = self.n
         forgotten = [(i + 1, HEALTHY) for i, kind in enumerate(self.kinds) if kind != HEALTHY]
-        self.t_model: float | None = None  # the time of `lagged`; commands queued from it on
-        self._queue_t: list[float] = []
-        self._queue_u: list[np.ndarray | None] = []
+        self.t_model: float | None = None  # the time of `lagged` and `held`
+        self._times = np.zeros(FLUSH_EVERY)  # the commands held since t_model, and from when
+        self._commands = np.zeros((FLUSH_EVERY, n))
+        self._count = 0
+        self._watching = False  # some rotor is failed, failing or recovering: bookkeeping runs
         self.held = np.zeros(n)  # the commanded speed in force just before t_model (the lag-free model)
         self.lagged = np.zeros(n)  # the expected speed through the motor lag
         self.command_integral = np.zeros(n)  # ∫ ω_c dt, for the lag estimate
@@ -100,53 +137,39 @@ class RotorHealthMonitor:
         u sent (the airframe's command law gives their speeds), None while the motors are stopped
         (disarmed). Returns the changes: (rotor, 1-based; kind, HEALTHY on recovery).
 
-        Cheap between reports: the commands are queued and the lag is integrated over them
-        when a report comes (or the queue is long)."""
+        Cheap between reports: the commands are buffered, and one compiled call
+        (`integrate_commands`) integrates the lag over them when a report comes (or the buffer is full)."""
         changes: list[tuple[int, str]] = []
-        if self.t_model is not None and t < self._queue_t[-1]:
+        if self.t_model is not None and t < (self._times[self._count - 1] if self._count else self.t_model):
             changes = self.reset()  # the clock went back: a new flight
         if self.t_model is None:
             self.t_model = t
-        elif reported is not None or len(self._queue_t) >= FLUSH_EVERY:
-            self._advance(t)
-        if reported is not None and len(reported) == self.n and np.all(np.isfinite(reported)):
+        elif reported is not None or self._count == FLUSH_EVERY:
+            integrate_commands(self.lagged, self.held, self.command_integral, self._times, self._commands,
+                               self._count, t, self.tau, self._law, self.omega_min, self.omega_max)
+            self.t_model, self._count = t, 0
+        if reported is not None and len(reported) == self.n:
             changes = self._observe(t, np.asarray(reported, dtype=float))
-        elif self.t_report is not None and t - self.t_report > STALE_S:
+        elif self.t_report is not None and t - self.t_report > STALE_S and self._watching:
             self.failing_since[:] = math.nan  # unknown, not failed: start over on fresh data
             self.clear_since[:] = math.nan
-        self._queue_t.append(t)
-        self._queue_u.append(commanded)
+            self._watching = any(kind != HEALTHY for kind in self.kinds)
+        self._times[self._count] = t
+        self._commands[self._count] = math.nan if commanded is None else commanded
+        self._count += 1
         return changes
 
-    def _advance(self, t: float) -> None:
-        """The exact first-order lag over the queued held commands, from t_model to t
-        (docs/DESIGN.md §10.4): ω(t) = ω(t₀) e^{−(t−t₀)/τ} + Σ_j ω_j (e^{−(t−t_{j+1})/τ} − e^{−(t−t_j)/τ})."""
-        stopped = [u is None for u in self._queue_u]
-        commands = np.array([np.zeros(self.n) if u is None else u for u in self._queue_u], dtype=float)
-        speeds = self.speed_of(commands)  # one vectorised call for the whole queue
-        speeds[stopped] = 0.0
-        starts = np.array(self._queue_t)
-        ends = np.append(starts[1:], t)
-        if self.tau > 0:
-            weights = np.exp(-(t - ends) / self.tau) - np.exp(-(t - starts) / self.tau)
-            self.lagged = self.lagged * math.exp(-(t - starts[0]) / self.tau) + weights @ speeds
-        else:
-            self.lagged = speeds[-1].copy()
-        self.command_integral += (ends - starts) @ speeds
-        self.held = speeds[-1]
-        self.t_model = t
-        self._queue_t.clear()
-        self._queue_u.clear()
-
-    def speed_of(self, u: np.ndarray) -> np.ndarray:
-        """The commanded speed of motor commands u (the airframe's command law)."""
-        return self._airframe.speed_from_motor_command(np.asarray(u, dtype=float))
-
     def _observe(self, t: float, reported: np.ndarray) -> list[tuple[int, str]]:
+        worst = largest_residual(self.lagged, self.held, reported)
+        if worst == math.inf:
+            return []  # not a usable report
         if self.t_report is None or t - self.t_report > STALE_S:
             # First telemetry, or back after a gap: the motors' state is what they report.
             self.lagged = reported.copy()
             self._take_report(t, reported)
+            return []
+        if not self._watching and worst <= self.threshold:
+            self._take_report(t, reported)  # the usual report: every rotor healthy and within bounds
             return []
         residual = np.minimum(np.abs(self.lagged - reported), np.abs(self.held - reported))
         dt = t - self.t_report
@@ -154,9 +177,6 @@ class RotorHealthMonitor:
         gap = (self.command_integral - self._integral_at_report) - 0.5 * (reported + self.reported) * dt
         step = reported - self.reported
         changes: list[tuple[int, str]] = []
-        if not self._watching and not (residual > self.threshold).any():
-            self._take_report(t, reported)  # the usual report: every rotor healthy and within bounds
-            return changes
         for i in range(self.n):
             if residual[i] > self.threshold:
                 self.clear_since[i] = math.nan
@@ -187,13 +207,9 @@ class RotorHealthMonitor:
                 self.clear_since[i] = self.tau_estimate[i] = math.nan
                 changes.append((i + 1, HEALTHY))
         self._take_report(t, reported)
+        self._watching = (any(kind != HEALTHY for kind in self.kinds) or not np.isnan(self.failing_since).all()
+                          or not np.isnan(self.clear_since).all())
         return changes
-
-    @property
-    def _watching(self) -> bool:
-        """Some rotor is failed, failing or recovering: the per-rotor bookkeeping must run."""
-        return (any(kind != HEALTHY for kind in self.kinds) or not np.isnan(self.failing_since).all()
-                or not np.isnan(self.clear_since).all())
 
     def _take_report(self, t: float, reported: np.ndarray) -> None:
         self.t_report = t
