@@ -31,6 +31,10 @@ class RotorFaultDetection:
         speeds (rad/s) that came with t, None when none did; returns the health changes."""
         return self._apply(self.esc.update(t, motors, esc_speeds))
 
+    def hold(self, times: np.ndarray, motors: np.ndarray) -> None:
+        """`after_tick` without ESC speeds for a block of ticks at once (rows of motor commands)."""
+        self.esc.hold(times, motors)
+
     def reset(self) -> Changes:
         """A new flight: forget every failure and give the controller all its rotors back."""
         return self._apply(self.esc.reset())

@@ -159,6 +159,21 @@ class RotorHealthMonitor:
         self._count += 1
         return changes
 
+    def hold(self, times: np.ndarray, commands: np.ndarray) -> None:
+        """`update(t, u)` without a report for each row at once: the commands (rows) held from their
+        times on, for a caller that has them as a block (the in-process runners, between ESC reports)."""
+        for start in range(0, len(times), FLUSH_EVERY):
+            t_block, u_block = times[start:start + FLUSH_EVERY], commands[start:start + FLUSH_EVERY]
+            if self.t_model is None or self._count + len(t_block) > FLUSH_EVERY or \
+                    t_block[0] < (self._times[self._count - 1] if self._count else self.t_model):
+                for t, u in zip(t_block, u_block):  # the general path: a flush, a reset or the first call
+                    self.update(float(t), u)
+                continue
+            end = self._count + len(t_block)
+            self._times[self._count:end] = t_block
+            self._commands[self._count:end] = u_block
+            self._count = end
+
     def _observe(self, t: float, reported: np.ndarray) -> list[tuple[int, str]]:
         worst = largest_residual(self.lagged, self.held, reported)
         if worst == math.inf:

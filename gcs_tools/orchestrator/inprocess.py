@@ -162,7 +162,9 @@ def run_in_process(cfg: RunConfig, progress: Callable[[float, float], None] | No
         status_log[k] = ctl.update_array(plant.measured_array(), ref_log[k], dt_c)
         out_log[k] = ctl.out
         motors = ctl.out[L["motor"]]
-        faults.after_tick(t, motors, esc_report(plant, k, every))
+        if k % every == 0:  # an ESC report: the commands held since the last one, then this tick
+            faults.hold(t_log[k - every + 1:k], out_log[k - every + 1:k, L["motor"]])
+            faults.after_tick(t, motors, esc_report(plant, k, every))
         plant.step(motors, n_sub)
         if progress is not None and t >= next_report:
             progress(t, duration)
