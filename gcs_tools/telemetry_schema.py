@@ -7,7 +7,8 @@ and publishes. docs/ZENOH.md documents every topic and field.
 Keys (sysid = the vehicle's MAVLink system id):
 
     octo/<sysid>/telemetry/<topic>   high-rate state, one sample per MAVLink message
-    octo/<sysid>/status              armed, mode, landed, mission progress, link health
+    octo/<sysid>/status              armed, mode, landed, mission progress, failed motors and the
+                                     failure reaction, link health
     octo/<sysid>/mission             mission progress (MISSION_CURRENT, MISSION_ITEM_REACHED)
     octo/<sysid>/alive               liveliness token while the vehicle's heartbeats arrive
     octo-mavlink/<sysid>             every MAVLink message of the vehicle, raw, as a .tlog record
@@ -30,6 +31,18 @@ from collections.abc import Callable, Iterable
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
+
+from octo_core.failure_report import (  # importing it registers ESC_INFO and ESC_STATUS with the dialect
+    ESC_FAILURE_NAMES,
+    ESCS_PER_MESSAGE,
+    FAIL_ACT_NAME,
+    MOTOR_FAILED_TEXT,
+    MOTOR_HEALTHY_TEXT,
+    TEMPERATURE_NOT_SUPPLIED,
+    kind_from_flags,
+    reaction_name,
+)
+from octo_core.sim_link_messages import RAD_S_PER_RPM
 
 SCHEMA = "octo.telemetry/1"
 KEY_ROOT = "octo"
@@ -192,6 +205,30 @@ def _extended_state(msg: Any) -> Fields:
             "vtol_state": msg.vtol_state}
 
 
+def _esc_rotors(msg: Any) -> range:
+    """The ESC slots of an ESC_INFO or ESC_STATUS message (ESC_INFO: those below its `count`)."""
+    count = getattr(msg, "count", msg.index + ESCS_PER_MESSAGE)
+    return range(min(ESCS_PER_MESSAGE, max(0, count - msg.index)))
+
+
+def _esc_status(msg: Any) -> Fields:
+    return {"index": msg.index, "rotors": [msg.index + 1 + j for j in range(ESCS_PER_MESSAGE)],
+            "rpm": list(msg.rpm), "omega_rad_s": [r * RAD_S_PER_RPM for r in msg.rpm],
+            "voltage_V": _nums(msg.voltage), "current_A": _nums(msg.current)}
+
+
+def _esc_info(msg: Any) -> Fields:
+    slots = _esc_rotors(msg)
+    flags = [msg.failure_flags[j] for j in slots]
+    return {"index": msg.index, "count": msg.count, "counter": msg.counter, "connection_type": msg.connection_type,
+            "rotors": [msg.index + 1 + j for j in slots], "online": [bool(msg.info >> j & 1) for j in slots],
+            "failure_flags": flags,
+            "failures": [[name for bit, name in ESC_FAILURE_NAMES.items() if f & bit] for f in flags],
+            "error_count": [msg.error_count[j] for j in slots],
+            "temperature_C": [None if msg.temperature[j] == TEMPERATURE_NOT_SUPPLIED else msg.temperature[j] / 100.0
+                              for j in slots]}
+
+
 def _statustext(msg: Any) -> Fields:
     return {"severity": msg.severity, "severity_name": enum_name("MAV_SEVERITY", msg.severity, "MAV_SEVERITY_"),
             "text": msg.text}
@@ -209,6 +246,8 @@ TELEMETRY: dict[str, tuple[str, Callable[[Any], float | None] | None, Callable[[
     "HOME_POSITION": ("home", lambda m: _us(m) if m.time_usec else None, _home),
     "EXTENDED_SYS_STATE": ("extended_state", None, _extended_state),
     "STATUSTEXT": ("statustext", None, _statustext),
+    "ESC_STATUS": ("esc_status", _us, _esc_status),
+    "ESC_INFO": ("esc_info", _us, _esc_info),
 }
 TOPICS = (*(spec[0] for spec in TELEMETRY.values()), "controller", "debug")
 
@@ -236,6 +275,43 @@ def convert(msg: Any) -> tuple[str, float | None, Fields] | None:
 # the same keys, unknown.
 NO_HEARTBEAT_FIELDS: Fields = {"armed": None, "mode": None, "custom_mode": None, "base_mode": None,
                                "system_status": None, "mav_type": None, "autopilot": None}
+
+
+class MotorFailures:
+    """The failed motors (rotor, 1-based: kind) and the failure reaction in force, as a vehicle's
+    messages tell them: the STATUSTEXTs "Motor N failure: KIND" / "Motor N healthy again" name
+    the kind; ESC_INFO's failure flags (1 Hz) confirm the set, so a bridge that joined late
+    learns it (the kind then as the flags tell it: octo_core.failure_report.kind_from_flags);
+    NAMED_VALUE_FLOAT FAIL_ACT the reaction."""
+
+    def __init__(self) -> None:
+        self.failed: dict[int, str] = {}
+        self.reaction: str | None = None
+
+    def absorb(self, msg: Any) -> bool:
+        """Take one message into account; True when the failed set, a kind or the reaction changed."""
+        before = (dict(self.failed), self.reaction)
+        kind = msg.get_type()
+        if kind == "STATUSTEXT":
+            if (m := MOTOR_FAILED_TEXT.match(msg.text)) is not None:
+                self.failed[int(m.group(1))] = m.group(2)
+            elif (m := MOTOR_HEALTHY_TEXT.match(msg.text)) is not None:
+                self.failed.pop(int(m.group(1)), None)
+        elif kind == "ESC_INFO":
+            for j in _esc_rotors(msg):
+                rotor, flags = msg.index + 1 + j, msg.failure_flags[j]
+                if not flags:
+                    self.failed.pop(rotor, None)
+                elif rotor not in self.failed:
+                    self.failed[rotor] = kind_from_flags(flags)
+        elif kind == "NAMED_VALUE_FLOAT" and msg.name == FAIL_ACT_NAME and math.isfinite(msg.value):
+            self.reaction = reaction_name(int(msg.value))
+        return (self.failed, self.reaction) != before
+
+    def fields(self) -> Fields:
+        """The status fields: `failed_motors` {"3": "off"} (JSON keys are strings), `failure_reaction`."""
+        return {"failed_motors": {str(r): k for r, k in sorted(self.failed.items())},
+                "failure_reaction": self.reaction}
 
 
 def heartbeat_fields(msg: Any) -> Fields:

@@ -7,6 +7,8 @@ never stalls the bridge; status, mission and STATUSTEXT: BLOCK, higher priority)
 vehicle the bridge keeps the latest sample of every key and answers zenoh queries on
 `octo/<sysid>/**` with them, and holds the liveliness token `octo/<sysid>/alive` while the
 vehicle's heartbeats arrive, so a subscriber started late gets the current status at once.
+The status carries the failed motors and the failure reaction in force too
+(telemetry_schema.MotorFailures) and goes out again whenever they change.
 Every message of the vehicle also goes out raw on `octo-mavlink/<sysid>` as a .tlog record
 (telemetry QoS), from which `octo-gcs record` keeps the flight's MAVLink log.
 
@@ -52,7 +54,7 @@ class Qos:
 # for a millisecond (measured on a busy 2-core machine); batching costs no latency here.
 TELEMETRY_QOS = Qos(zenoh.CongestionControl.DROP, zenoh.Priority.DATA, express=False)
 EVENT_QOS = Qos(zenoh.CongestionControl.BLOCK, zenoh.Priority.DATA_HIGH)
-EVENT_TOPICS = frozenset({"statustext", "home", "extended_state"})
+EVENT_TOPICS = frozenset({"statustext", "home", "extended_state", "esc_info"})
 
 
 def zenoh_config(mode: str = "peer", connect: Sequence[str] = (), listen: Sequence[str] = (),
@@ -115,6 +117,7 @@ class VehicleChannel:
     mission: dict[str, Any] = field(default_factory=lambda: {"seq": None, "total": None, "state": "unknown",
                                                             "reached": None})
     landed: tuple[int, str] = (0, "undefined")
+    motors: schema.MotorFailures = field(default_factory=schema.MotorFailures)
     t_sim_s: float | None = None
     connected: bool = False
     last_heartbeat: float = -float("inf")
@@ -193,7 +196,7 @@ class TelemetryBridge:
                 "messages": v.messages, "lost_messages": v.lost, "restarts": v.restarts,
                 "endpoint": self.endpoint}
         fields = {**v.status, "landed_state": v.landed[0], "landed": v.landed[1],
-                  "mission": dict(v.mission), "link": link}
+                  "mission": dict(v.mission), **v.motors.fields(), "link": link}
         self._put(v, schema.status_key(v.sysid),
                   schema.envelope(v.sysid, "status", v.t_sim_s, t_wall, fields))
 
@@ -227,6 +230,7 @@ class TelemetryBridge:
     def _restarted(self, v: VehicleChannel, t_wall: float) -> None:
         v.restarts += 1
         v.mission = {"seq": None, "total": None, "state": "unknown", "reached": None}
+        v.motors = schema.MotorFailures()
         v.last_seq = None
         self.log(f"vehicle {v.sysid}: autopilot restarted (time stamps went back)")
         self._publish_status(v, t_wall)
@@ -283,13 +287,16 @@ class TelemetryBridge:
                 v.t_sim_s = t_sim
                 self._restarted(v, t_wall)
             v.t_sim_s = t_sim if v.t_sim_s is None else max(t_sim, v.t_sim_s)
+        status_changed = v.motors.absorb(msg)  # after a restart's reset: this message is of the new run
         self._put(v, schema.telemetry_key(sysid, topic),
                   schema.envelope(sysid, topic, v.t_sim_s if t_sim is None else t_sim, t_wall, fields))
         if topic == "extended_state":
             landed = (fields["landed_state"], fields["landed"])
             if landed != v.landed:
                 v.landed = landed
-                self._publish_status(v, t_wall)
+                status_changed = True
+        if status_changed:
+            self._publish_status(v, t_wall)
 
     def tick(self) -> None:
         """Check every vehicle's link health (call a few times a second)."""

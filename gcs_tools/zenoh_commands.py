@@ -117,6 +117,9 @@ class WatchConsole:
                 if tracking(st) and ref and None not in (ref.get("x"), ref.get("y"), ref.get("z")):
                     err = math.dist((pos["x"], pos["y"], pos["z"]), (ref["x"], ref["y"], ref["z"]))
                     parts.append(f"|e| {err * 1000:8.2f} mm")
+            failures = failure_summary(st)
+            if failures:
+                parts.append(failures)
             link = st.get("link") or {}
             if link:
                 parts.append("link ok" if link.get("connected") else "LINK LOST")
@@ -124,6 +127,17 @@ class WatchConsole:
             parts.append(" ".join(f"{short} {r.get(topic, 0.0):4.0f}" for topic, short in self.RATE_TOPICS) + " Hz")
             out.append("  ".join(parts))
         return out or ["(no vehicle yet)"]
+
+
+def failure_summary(status: dict[str, Any]) -> str | None:
+    """The status's failed motors and failure reaction ("motors: 3 off, 6 stuck; reaction: rtl"),
+    None when there are neither."""
+    failed = status.get("failed_motors") or {}
+    reaction = status.get("failure_reaction")
+    if not failed and reaction is None:
+        return None
+    motors = ", ".join(f"{rotor} {kind}" for rotor, kind in sorted(failed.items(), key=lambda rk: int(rk[0])))
+    return f"motors: {motors or 'ok'}; reaction: {reaction or 'none'}"
 
 
 def _query_status(session: Any, sysid: int | None, timeout: float) -> list[dict[str, Any]]:

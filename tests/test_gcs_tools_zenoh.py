@@ -28,6 +28,8 @@ from gcs_tools.connection import open_mavlink
 from gcs_tools.recorder import TelemetryRecorder, guess_case
 from gcs_tools.runs.metrics import compute_metrics
 from gcs_tools.zenoh_bridge import TelemetryBridge, open_session, run_bridge, zenoh_config
+from octo_core import failure_report as fr
+from octo_core.sim_link_messages import MAVLink_esc_status_message
 from octo_core.timeseries import EXTRA_COLUMNS, TIMESERIES_COLUMNS, read_csv, write_csv
 
 pytestmark = pytest.mark.timeout(60)
@@ -251,7 +253,11 @@ def test_every_topic_reaches_a_subscriber(net: Net, bridged: Bridged) -> None:
                  mavlink.MAVLink_extended_sys_state_message(0, 2),
                  mavlink.MAVLink_mission_current_message(0, 2, 3, 0),
                  mavlink.MAVLink_mission_item_reached_message(0),
-                 mavlink.MAVLink_statustext_message(6, b"Mission started", 0, 0))
+                 mavlink.MAVLink_statustext_message(6, b"Mission started", 0, 0),
+                 MAVLink_esc_status_message(0, 2000000, [3300, 3310, 0, 3320], [0.0] * 4, [0.0] * 4),
+                 mavlink.MAVLink_statustext_message(2, b"Motor 3 failure: off", 0, 0),
+                 fr.MAVLink_esc_info_message(0, 2000000, 100, 8, 1, 0b1111, [0, 0, 64, 0], [0] * 4, [32767] * 4),
+                 mavlink.MAVLink_named_value_float_message(2000, b"FAIL_ACT", float(fr.reaction_code("rtl"))))
         gcs = Source(bridged.port, sysid=255, component=190)
         gcs.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3),
                  mavlink.MAVLink_local_position_ned_message(1, 9, 9, 9, 9, 9, 9))
@@ -275,6 +281,12 @@ def test_every_topic_reaches_a_subscriber(net: Net, bridged: Bridged) -> None:
                                                                      "name": "loop_p99", "value": 1.2e-5})
         assert got.of("octo/1/telemetry/statustext")[0]["text"] == "Mission started"
         assert got.of("octo/1/telemetry/debug")[0]["name"] == "OTHER"
+        assert got.of("octo/1/telemetry/esc_status")[0]["rpm"] == [3300, 3310, 0, 3320]
+        assert got.of("octo/1/telemetry/esc_info")[0]["failures"][2] == ["generic"]
+        wait_until(lambda: any(p["failure_reaction"] == "rtl" for p in got.of("octo/1/status")),
+                   "the status to show the failure reaction")
+        failing = [p["failed_motors"] for p in got.of("octo/1/status") if p["failed_motors"]]
+        assert failing[0] == {"3": "off"} and failing[-1] == {"3": "off"}  # the STATUSTEXT's kind, kept
         wait_until(lambda: any(p["mission"]["reached"] == 0 and p["landed"] == "in_air"
                                for p in got.of("octo/1/status")), "the status to show the mission and landed state")
         status = got.of("octo/1/status")[-1]

@@ -250,6 +250,7 @@ class GcsLink:
         snap = c.last
         if snap is not None and snap is not self._last_snapshot:
             self._last_snapshot = snap
+            self.telemetry.observe(snap)
             for name, ep in self.endpoints.items():
                 for mid in self.schedulers[name].due(snap.t):
                     for msg in self.telemetry.build(mid, snap) or ():

@@ -7,6 +7,12 @@ on the same tick (a grid of multiples of the interval), so LOCAL_POSITION_NED, A
 POSITION_TARGET_LOCAL_NED, ACTUATOR_OUTPUT_STATUS and DEBUG_FLOAT_ARRAY of one instant
 travel together. HEARTBEAT is not a stream: it goes at 1 Hz of wall-clock time
 (`link.GcsLink`), since ground stations judge the link by it.
+
+Rotor failures (docs/DESIGN.md §11.2): SYS_STATUS clears the motor-output health bit while a
+rotor is failed; ESC_INFO (1 Hz, the spec's recommendation) carries per ESC the failure flags
+of the Commander's `failed_rotors` (octo_core.failure_report maps the kinds) and whether its
+telemetry is fresh; ESC_STATUS (10 Hz, with SERVO_OUTPUT_RAW's commands) the reported speeds in
+rpm; NAMED_VALUE_FLOAT FAIL_ACT the failure reaction in force.
 """
 from __future__ import annotations
 
@@ -17,8 +23,20 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.vehicle.commander import Commander, TickSnapshot
+from autopilot.vehicle.rotor_health import STALE_S
+from octo_core.failure_report import (
+    ESC_CONNECTION_TYPE_SERIAL,
+    ESCS_PER_MESSAGE,
+    FAIL_ACT_NAME,
+    MSG_ID_ESC_INFO,
+    TEMPERATURE_NOT_SUPPLIED,
+    MAVLink_esc_info_message,
+    failure_flags,
+    reaction_code,
+)
 from octo_core.geodesy import LocalTangentPlane
 from octo_core.loop_stats import LoopStats
+from octo_core.sim_link_messages import MSG_ID_ESC_STATUS, MAVLink_esc_status_message, rpm_from_rad_s
 from octo_core.state import euler_from_quaternion
 
 ID_SYS_STATUS = mavlink.MAVLINK_MSG_ID_SYS_STATUS
@@ -37,6 +55,8 @@ ID_NAMED_VALUE_FLOAT = mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
 ID_DEBUG_FLOAT_ARRAY = mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY
 ID_ACTUATOR_OUTPUT_STATUS = mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS
 ID_HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
+ID_ESC_INFO = MSG_ID_ESC_INFO
+ID_ESC_STATUS = MSG_ID_ESC_STATUS
 
 # The streams that carry one control tick (the flight-core time series), at the endpoint's rate.
 CONTROL_STREAMS = (ID_LOCAL_POSITION_NED, ID_ATTITUDE, ID_POSITION_TARGET_LOCAL_NED,
@@ -45,7 +65,7 @@ CONTROL_STREAMS = (ID_LOCAL_POSITION_NED, ID_ATTITUDE, ID_POSITION_TARGET_LOCAL_
 OTHER_STREAMS_HZ = {
     ID_ATTITUDE_QUATERNION: 10.0, ID_GLOBAL_POSITION_INT: 10.0, ID_GPS_RAW_INT: 5.0, ID_SERVO_OUTPUT_RAW: 10.0,
     ID_SYS_STATUS: 1.0, ID_EXTENDED_SYS_STATE: 1.0, ID_MISSION_CURRENT: 1.0, ID_NAMED_VALUE_FLOAT: 1.0,
-    ID_HOME_POSITION: 0.2,
+    ID_HOME_POSITION: 0.2, ID_ESC_INFO: 1.0, ID_ESC_STATUS: 10.0,
 }
 STREAMABLE = frozenset(CONTROL_STREAMS) | frozenset(OTHER_STREAMS_HZ)
 ON_REQUEST = STREAMABLE | {ID_AUTOPILOT_VERSION, ID_HEARTBEAT}
@@ -130,6 +150,20 @@ class Telemetry:
         self.n = commander.controller.airframe.n_rotors
         h = ltp.home
         self.home = (int(round(h.lat_deg * 1e7)), int(round(h.lon_deg * 1e7)), int(round(h.alt_m * 1e3)))
+        self.esc_reports = 0  # ESC telemetry reports seen in the ticks (ESC_INFO.counter)
+        self._esc_speeds: np.ndarray | None = None  # the rotor speeds of the last report
+        self._esc_t: float | None = None  # and its tick's time
+
+    def observe(self, snap: TickSnapshot) -> None:
+        """Count the ESC reports in a new tick: the simulator link's decoder gives the state a new
+        rotor-speed array for each report, so a new array is a report (autopilot.sim_link)."""
+        speeds = snap.state.rotor_speeds
+        if self._esc_t is not None and snap.t < self._esc_t:  # the clock went back: a new flight
+            self.esc_reports, self._esc_t = 0, None
+        if speeds is not self._esc_speeds and len(speeds) == self.n:
+            self._esc_speeds = speeds
+            self.esc_reports += 1
+            self._esc_t = snap.t
 
     def build(self, msg_id: int, snap: TickSnapshot | None) -> list[mavlink.MAVLink_message] | None:
         """The message(s) for an id (NAMED_VALUE_FLOAT gives several); None if it needs a tick not yet had."""
@@ -155,7 +189,47 @@ class Telemetry:
             return self.loop_values(snap)
         if snap is None:
             return None
+        if msg_id == ID_ESC_INFO:
+            return self.esc_info(snap)
+        if msg_id == ID_ESC_STATUS:
+            return self.esc_status(snap)
         return [self._from_tick(msg_id, snap)]
+
+    def esc_info(self, snap: TickSnapshot) -> list[mavlink.MAVLink_message]:
+        """ESC_INFO, four ESCs a message: online = telemetry reported within STALE_S (the rotor-health
+        monitor's staleness); failure flags from the Commander's judgement, kept while the
+        telemetry is stale; no error counts or temperatures are modelled."""
+        self.observe(snap)
+        online = self._esc_t is not None and snap.t - self._esc_t <= STALE_S
+        failed = self.commander.failed_rotors
+        us = int(round(snap.t * 1e6))
+        out: list[mavlink.MAVLink_message] = []
+        for index in range(0, self.n, ESCS_PER_MESSAGE):
+            escs = range(index, min(index + ESCS_PER_MESSAGE, self.n))
+            info = sum(1 << (i - index) for i in escs) if online else 0
+            flags = [failure_flags(failed[i + 1]) if i + 1 in failed else 0 for i in escs]
+            flags += [0] * (ESCS_PER_MESSAGE - len(flags))
+            out.append(MAVLink_esc_info_message(index, us, self.esc_reports & 0xFFFF, self.n,
+                                                ESC_CONNECTION_TYPE_SERIAL, info, flags, [0] * ESCS_PER_MESSAGE,
+                                                [TEMPERATURE_NOT_SUPPLIED] * ESCS_PER_MESSAGE))
+        return out
+
+    def esc_status(self, snap: TickSnapshot) -> list[mavlink.MAVLink_message] | None:
+        """ESC_STATUS, four ESCs a message: the reported rotor speeds in rpm (voltage and current are
+        not modelled: 0, as the simulator sends them); None when the state carries no speeds."""
+        self.observe(snap)
+        speeds = snap.state.rotor_speeds
+        if len(speeds) != self.n:
+            return None
+        rpm = rpm_from_rad_s(speeds)
+        us = int(round(snap.t * 1e6))
+        zeros = [0.0] * ESCS_PER_MESSAGE
+        out: list[mavlink.MAVLink_message] = []
+        for index in range(0, self.n, ESCS_PER_MESSAGE):
+            chunk = rpm[index:index + ESCS_PER_MESSAGE]
+            out.append(MAVLink_esc_status_message(index, us, chunk + [0] * (ESCS_PER_MESSAGE - len(chunk)),
+                                                  zeros, zeros))
+        return out
 
     def sys_status(self) -> mavlink.MAVLink_sys_status_message:
         """Sensors present/enabled/health (the state source stands in for IMU, mag and GPS) and pre-arm."""
@@ -178,6 +252,7 @@ class Telemetry:
         values = dict(self.loop_stats()) if self.loop_stats is not None else {}
         if snap is not None:
             values["CTL_STAT"] = float(snap.status)
+        values[FAIL_ACT_NAME] = float(reaction_code(self.commander.failure_reaction))
         return [mavlink.MAVLink_named_value_float_message(ms, name.encode(), float(v)) for name, v in values.items()]
 
     def _from_tick(self, msg_id: int, snap: TickSnapshot) -> mavlink.MAVLink_message:

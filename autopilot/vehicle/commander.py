@@ -110,6 +110,7 @@ class Commander:
         self.outbox: list[mavlink.MAVLink_message] = []   # events to broadcast (STATUSTEXT, MISSION_*)
         self.lost = False  # the simulator announced a crash (simulator_text)
         self.failed_rotors: dict[int, str] = {}  # rotor (1-based): fault kind, from the ESC telemetry
+        self.failure_reaction: str | None = None  # the reaction in force to a failure ("rtl", ...), None: none
         self.last: TickSnapshot | None = None
         self.last_good_wall: float | None = None
         self.tick_dt = 0.0
