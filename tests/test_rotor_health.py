@@ -14,6 +14,7 @@ from autopilot.vehicle.rotor_health import HEALTHY, RECOVER_S, STALE_S, RotorHea
 from gcs_tools import vehicle as vh
 from gcs_tools.fail_command import FAILURE_INJECTION_PARAM, parse_failure
 from octo_core.airframe import load_airframe
+from octo_core.failure_report import ESC_FAILURE_GENERIC  # (and registers ESC_INFO with the decoder)
 from octo_core.faults import FAILURE_UNIT_SYSTEM_MOTOR
 from octo_core.sim_link_messages import rad_s_from_rpm, rpm_from_rad_s
 from processes import free_port
@@ -211,7 +212,8 @@ def test_a_new_clock_starts_over():
 @pytest.mark.timeout(300)
 def test_rotor_3_off_in_flight_reaches_the_ground_station(tmp_path) -> None:
     """A flying stack, `fail motor 3 off --enable` from the ground: the ground station gets the
-    CRITICAL "Motor 3 failure: off" and a SYS_STATUS with the motor-output health bit clear; the
+    CRITICAL "Motor 3 failure: off", a SYS_STATUS with the motor-output health bit clear and an
+    ESC_INFO with rotor 3's failure flags (the first ESC_INFO after healthy motors had none); the
     latency from the plant's fault onset (plant.csv fault3) to the detection is printed."""
     port = free_port(socket.SOCK_DGRAM)
     st = Stack(tmp_path, port)
@@ -223,6 +225,8 @@ def test_rotor_3_off_in_flight_reaches_the_ground_station(tmp_path) -> None:
             v.wait_heartbeat(10.0)
             v.wait_for(lambda m: m is not None and m.get_type() == "SYS_STATUS"
                        and bool(m.onboard_control_sensors_health & motor_bit), 10.0, "healthy motors")
+            v.wait_for(lambda m: m is not None and m.get_type() == "ESC_INFO" and m.index == 0
+                       and m.info == 0b1111 and m.failure_flags == [0] * 4, 10.0, "ESC_INFO: healthy, online ESCs")
             v.arm()
             v.takeoff(2.0)
             v.wait_for(lambda _m: v.state.altitude_m is not None and v.state.altitude_m > 1.5, 60.0, "up")
@@ -233,6 +237,8 @@ def test_rotor_3_off_in_flight_reaches_the_ground_station(tmp_path) -> None:
                        10.0, "the failure's STATUSTEXT")
             v.wait_for(lambda m: m is not None and m.get_type() == "SYS_STATUS"
                        and not m.onboard_control_sensors_health & motor_bit, 10.0, "SYS_STATUS motor outputs unhealthy")
+            v.wait_for(lambda m: m is not None and m.get_type() == "ESC_INFO" and m.index == 0
+                       and m.failure_flags == [0, 0, ESC_FAILURE_GENERIC, 0], 10.0, "ESC_INFO: rotor 3 failed")
             told = [(sev, text) for _, sev, text in v.state.statustext if text.startswith("Motor")]
     finally:
         st.stop()
