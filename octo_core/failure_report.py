@@ -56,9 +56,10 @@ FAILURE_REACTIONS = ("continue", "hold", "rtl", "land", "emergency descent")
 FAIL_ACT_NAME = "FAIL_ACT"
 UNKNOWN_REACTION_CODE = 255
 
-# The Commander's STATUSTEXTs (autopilot.vehicle.commander.rotor_health_changed).
-MOTOR_FAILED_TEXT = re.compile(r"Motor (\d+) failure: (\w[\w ]*)$")
-MOTOR_HEALTHY_TEXT = re.compile(r"Motor (\d+) healthy again$")
+# The Commander's STATUSTEXTs (autopilot.vehicle.commander.rotor_health_changed), read from
+# their start: the kind is the word after "failure: ", whatever may follow it.
+MOTOR_FAILED_TEXT = re.compile(r"Motor (\d+) failure: (\w+)")
+MOTOR_HEALTHY_TEXT = re.compile(r"Motor (\d+) healthy again")
 
 
 def failure_flags(kind: str) -> int:

@@ -184,6 +184,9 @@ def test_motor_failures_follow_the_texts_the_flags_and_fail_act() -> None:
     assert m.absorb(wire(statustext("Motor 3 failure: off"))[0])
     assert not m.absorb(wire(esc_info(0, [0, 0, 64, 0]))[0])  # the flags agree: no change, the kind kept
     assert m.absorb(wire(esc_info(4, [0, 32, 0, 0]))[0])
+    assert m.absorb(wire(statustext("Motor 8 failure: efficiency, reallocated"))[0])
+    assert m.absorb(wire(esc_info(4, [0, 32, 0, 0]))[0])  # rotor 8's flags clear: healthy by the flags
+    assert not m.absorb(wire(statustext("Motors armed"))[0])
     assert m.absorb(wire(fail_act("rtl"))[0])
     assert not m.absorb(wire(M.MAVLink_named_value_float_message(2000, b"LOOP_P99", 3.0))[0])
     assert m.fields() == {"failed_motors": {"3": "off", "6": "stuck"}, "failure_reaction": "rtl"}
