@@ -234,6 +234,15 @@ def build_table(controller: AbsmcController, settings: FlightSettings,
     setting("FS_GCS_ACTION", "gcs_action", 0.0, 2.0, integer=True, doc="GCS loss: 0 warn, 1 hold then land, 2 land")
     setting("FS_GCS_HOLD", "gcs_hold_s", 0.0, 3600.0, doc="GCS loss: hold this long before landing, s (wall)")
     setting("FS_OFFB_TIMEOUT", "offboard_timeout_s", 0.05, 60.0, doc="offboard setpoint loss time, s (wall)")
+    actions = "0 continue, 1 hold, 2 land, 3 RTL (PX4's COM_ACT_FAIL_ACT numbering)"
+    setting("COM_ACT_FAIL_ACT", "fail_action_full", 0.0, 3.0, integer=True,
+            doc=f"rotor failure, full control with at most COM_ACT_FULL_MAX failed: {actions}")
+    setting("COM_ACT_DEG_ACT", "fail_action_degraded", 0.0, 3.0, integer=True,
+            doc=f"rotor failure, full control with more failed, or hover only: {actions}")
+    setting("COM_ACT_FULL_MAX", "fail_full_max", 0.0, float(controller.airframe.n_rotors), integer=True,
+            doc="failed rotors a full-control set may have for COM_ACT_FAIL_ACT (more: COM_ACT_DEG_ACT)")
+    setting("COM_ACT_DESC_SPD", "emergency_descent_speed", 0.1, 3.0,
+            doc="emergency descent of a set that is lost, m/s")
     for name, (initial, apply) in (stream_rates or {}).items():
         defs.append(ParamDef(name, 0.0, 1000.0, apply, initial, doc="stream rate, Hz (0: off)"))
     defs.append(ParamDef(FAILURE_INJECTION_PARAM, 0.0, 1.0, lambda v: None, 0.0, integer=True, param_type=INT32,

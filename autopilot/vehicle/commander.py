@@ -39,8 +39,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.control.absmc import STATUS_BAD_STATE, AbsmcController
 from autopilot.control.gains import G_THRUST_FLOOR
-from autopilot.vehicle import feasibility, offboard
+from autopilot.vehicle import failure_reaction, feasibility, offboard
 from autopilot.vehicle.failsafe import LandDetector, Watchdog
+from autopilot.vehicle.failure_reaction import EMERGENCY_DESCENT, EmergencyDescent, FailureClasses
 from autopilot.vehicle.mission import MAX_ALTITUDE_M, MAX_RANGE_M, MissionItem, MissionStore, Verdict
 from autopilot.vehicle.mission_executor import MissionExecutor, Program, land_phases, rtl_phases, takeoff_phases
 from autopilot.vehicle.modes import FlightMode
@@ -110,6 +111,9 @@ class Commander:
         self.outbox: list[mavlink.MAVLink_message] = []   # events to broadcast (STATUSTEXT, MISSION_*)
         self.lost = False  # the simulator announced a crash (simulator_text)
         self.failed_rotors: dict[int, str] = {}  # rotor (1-based): fault kind, from the ESC telemetry
+        self.failure_classes = FailureClasses(controller.airframe)
+        self.failure_reaction: str | None = None  # the reaction to failed rotors in force (failure_reaction)
+        self._reacted_to: frozenset[int] = frozenset()  # the failed set the last reaction saw
         self.last: TickSnapshot | None = None
         self.last_good_wall: float | None = None
         self.tick_dt = 0.0
@@ -163,6 +167,8 @@ class Commander:
                 self._landing = False
                 self._taken_off = True
                 self.statustext(mavlink.MAV_SEVERITY_INFO, "Takeoff detected")
+        if self.failure_reaction == EMERGENCY_DESCENT and self.armed and self.detector.landed:
+            self._disarm("emergency descent landed")  # at once: a lost set must not idle on the ground
         ctx = self.context(state)
         if self.armed and not self._on_ground_idle and self.program is not None:
             self.program.advance(t, ctx)
@@ -284,13 +290,51 @@ class Commander:
 
     def rotor_health_changed(self, changes: list[tuple[int, str]]) -> None:
         """Rotors the ESC-telemetry monitor (autopilot.vehicle.rotor_health) found failed (kind)
-        or healthy again (""): held for SYS_STATUS, told once each by STATUSTEXT. No reaction yet."""
+        or healthy again (""): held for SYS_STATUS, told once each by STATUSTEXT, reacted to."""
         for rotor, kind in changes:
             if kind:
                 self.failed_rotors[rotor] = kind
                 self.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Motor {rotor} failure: {kind}")
             elif self.failed_rotors.pop(rotor, None) is not None:
                 self.statustext(mavlink.MAV_SEVERITY_NOTICE, f"Motor {rotor} healthy again")
+        self._react_to_failure()
+
+    def _react_to_failure(self) -> None:
+        """A rotor newly failed: classify the failed set and fly its reaction if it is more severe than
+        the one in force (autopilot.vehicle.failure_reaction); in the air only."""
+        failed = frozenset(self.failed_rotors)
+        new = not failed <= self._reacted_to
+        self._reacted_to = failed
+        if not failed and self.failure_reaction == "continue":
+            self.failure_reaction = None
+        if not new:
+            return
+        cls = self.failure_classes.of(failed)
+        if not self.armed or self.detector.landed:
+            self.statustext(mavlink.MAV_SEVERITY_CRITICAL, failure_reaction.announcement(failed, cls, "on ground"))
+            return
+        reaction = failure_reaction.reaction_for(cls, len(failed), self.settings)
+        if failure_reaction.escalates(reaction, self.failure_reaction):
+            self.failure_reaction = reaction
+            if reaction == EMERGENCY_DESCENT:
+                self._enter(FlightMode.AUTO_LAND, EmergencyDescent())
+            elif reaction == "hold":
+                self._enter(FlightMode.AUTO_LOITER, Program([HoldForever()]))
+            elif reaction == "rtl":
+                self._enter(FlightMode.AUTO_RTL, Program(rtl_phases()))
+            elif reaction == "land":
+                self._enter(FlightMode.AUTO_LAND, Program(land_phases()))
+        in_force = self.failure_reaction or reaction
+        self.statustext(mavlink.MAV_SEVERITY_CRITICAL,
+                        failure_reaction.announcement(failed, cls, failure_reaction.LABELS[in_force]))
+
+    def _refused_in_emergency(self, what: str) -> bool:
+        """The emergency descent admits no other mode (PX4's terminal failsafes allow no user
+        takeover); only a disarm ends it. Says so by STATUSTEXT."""
+        if self.failure_reaction != EMERGENCY_DESCENT:
+            return False
+        self.statustext(mavlink.MAV_SEVERITY_WARNING, f"{what} denied: emergency descent")
+        return True
 
     def _mission_current_changed(self) -> None:
         self.outbox.append(self.mission_current())
@@ -337,6 +381,8 @@ class Commander:
         """DO_SET_MODE / SET_MODE target; AUTO.MISSION needs a mission, AUTO.TAKEOFF an armed vehicle."""
         if mode == self.mode and self.program is not None and mode != FlightMode.AUTO_TAKEOFF:
             return R_ACCEPTED  # idempotent: a resent command changes nothing
+        if self._refused_in_emergency("Mode change"):
+            return R_DENIED
         if mode == FlightMode.AUTO_MISSION:
             if not self.store.items:
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, "Mission mode denied: no mission")
@@ -362,6 +408,8 @@ class Commander:
         if not self.armed:
             self.statustext(mavlink.MAV_SEVERITY_WARNING, "Takeoff denied: disarmed")
             return R_DENIED
+        if self._refused_in_emergency("Takeoff"):
+            return R_DENIED
         if math.isnan(altitude_m):
             altitude_m = self.settings.takeoff_altitude
         if not (math.isfinite(altitude_m) and 0.0 < altitude_m <= MAX_ALTITUDE_M):
@@ -376,6 +424,8 @@ class Commander:
              yaw_deg: float = math.nan) -> int:
         if self.mode == FlightMode.AUTO_LAND and self.program is not None:
             return R_ACCEPTED
+        if self._refused_in_emergency("Land"):
+            return R_DENIED
         self._enter(FlightMode.AUTO_LAND, Program(land_phases(x, y, frame, yaw_deg)) if self.armed else None)
         if self.armed and self.detector.landed:  # already down: disarm after COM_DISARM_LAND, as after a landing
             self._landing = True
@@ -384,6 +434,8 @@ class Commander:
     def return_to_launch(self) -> int:
         if self.mode == FlightMode.AUTO_RTL and self.program is not None:
             return R_ACCEPTED
+        if self._refused_in_emergency("RTL"):
+            return R_DENIED
         self._enter(FlightMode.AUTO_RTL, Program(rtl_phases()) if self.armed else None)
         return R_ACCEPTED
 
@@ -400,6 +452,8 @@ class Commander:
         ex = self.executor
         if self.flying_mission() and ex is not None and ex.seq == first:
             return R_ACCEPTED  # a resent MISSION_START must not restart the item
+        if self._refused_in_emergency("Mission start"):
+            return R_DENIED
         return self._start_checked(first)
 
     def _start_checked(self, first: int) -> int:
@@ -428,6 +482,8 @@ class Commander:
         """DO_REPOSITION: fly to the point and hold there (AUTO.LOITER); in the air only."""
         if not self.armed or self.detector.landed:
             self.statustext(mavlink.MAV_SEVERITY_WARNING, "Reposition denied: not flying")
+            return R_DENIED
+        if self._refused_in_emergency("Reposition"):
             return R_DENIED
         target = target_ned(item, self.ltp, self._ref if self._ref is not None else np.zeros(12))
         if not (np.all(np.isfinite(target)) and math.hypot(target[0], target[1]) <= MAX_RANGE_M
@@ -458,7 +514,8 @@ class Commander:
             self.failsafe = None
             self.statustext(mavlink.MAV_SEVERITY_NOTICE, "GCS link regained")
         flying = self.armed and not self.detector.landed
-        if flying and lost and s.gcs_action in (1, 2):
+        landing_anyway = self.failure_reaction in failure_reaction.BRINGS_DOWN  # nothing for the link failsafe to add
+        if flying and lost and s.gcs_action in (1, 2) and not landing_anyway:
             if self.failsafe is None:
                 self._failsafe_since = now
                 if s.gcs_action == 1:
@@ -499,6 +556,9 @@ class Commander:
 
     def _enter(self, mode: FlightMode, program: Program | MissionExecutor | _Offboard | None) -> None:
         changed = mode != self.mode
+        reaction_mode = failure_reaction.MODES.get(self.failure_reaction or "")
+        if reaction_mode is not None and mode != reaction_mode:  # the operator took over (PX4: OnModeChange)
+            self.failure_reaction = None
         self.mode = mode
         self.program = program
         if changed:
@@ -573,6 +633,7 @@ class Commander:
         self._landed_at = None
         self._armed_since = None
         self.failsafe = None
+        self.failure_reaction = None
         self.statustext(mavlink.MAV_SEVERITY_INFO, "Disarmed" + (f" ({why})" if why else ""))
         self._enter(FlightMode.AUTO_LOITER, None)
         self.program = None

@@ -47,6 +47,11 @@ class FlightSettings:
     gcs_action: int = 1              # 0 warn only, 1 hold then land, 2 land (FS_GCS_ACTION)
     gcs_hold_s: float = 10.0         # wall s of hold before landing (FS_GCS_HOLD)
     offboard_timeout_s: float = 1.0  # wall s without a setpoint (FS_OFFB_TIMEOUT)
+    # rotor failures (autopilot.vehicle.failure_reaction); actions numbered as PX4's COM_ACT_FAIL_ACT
+    fail_action_full: int = 0        # full control, at most fail_full_max failed: 0 continue, 1 hold, 2 land, 3 RTL
+    fail_action_degraded: int = 3    # full control with more failed, or hover only (COM_ACT_DEG_ACT)
+    fail_full_max: int = 2           # failed rotors that still count as "full" (COM_ACT_FULL_MAX)
+    emergency_descent_speed: float = 1.0  # m/s, the descent of a lost set (COM_ACT_DESC_SPD)
 
 
 @dataclass
@@ -226,6 +231,24 @@ class Descend(Phase):
     def build(self, ref: np.ndarray, ctx: Context) -> segments.Descent:
         return segments.Descent(rest_at(ref), ctx.settings.land_speed, ctx.settings.land_ramp_s,
                                 ctx.ground_down)
+
+    def finished(self, t: float, ctx: Context) -> bool:
+        return ctx.landed
+
+
+class EmergencyDescend(Phase):
+    """The emergency descent of a rotor-failure set the vehicle cannot control: from rest where the
+    vehicle is when it begins (its position, not the reference's, so a damaged vehicle is not
+    pulled back to where it should have been), straight down at COM_ACT_DESC_SPD, to rest at the
+    ground when its height is known, until the land detector says landed. Its yaw is the
+    vehicle's at the start; `failure_reaction.EmergencyDescent` makes it follow the vehicle."""
+
+    descending = True
+
+    def build(self, ref: np.ndarray, ctx: Context) -> segments.Descent:
+        start = segments.packed(ctx.state.position_ned, yaw=float(ctx.state.euler[2]))
+        s = ctx.parameters  # DO_CHANGE_SPEED does not apply: the rate is the emergency's own
+        return segments.Descent(start, s.emergency_descent_speed, s.land_ramp_s, ctx.ground_down)
 
     def finished(self, t: float, ctx: Context) -> bool:
         return ctx.landed
