@@ -290,7 +290,9 @@ class Commander:
 
     def rotor_health_changed(self, changes: list[tuple[int, str]]) -> None:
         """Rotors the ESC-telemetry monitor (autopilot.vehicle.rotor_health) found failed (kind)
-        or healthy again (""): held for SYS_STATUS, told once each by STATUSTEXT, reacted to."""
+        or healthy again (""): held for SYS_STATUS, told once each by STATUSTEXT, reacted to
+        (autopilot.vehicle.failure_reaction). The runner's detection (autopilot.vehicle.rotor_faults)
+        has reallocated already."""
         for rotor, kind in changes:
             if kind:
                 self.failed_rotors[rotor] = kind
