@@ -1,10 +1,12 @@
 """The vehicle's reaction to rotor failures (autopilot.vehicle.failure_reaction, docs/design-reaction.md):
 the class → reaction mapping and its parameters, the mode changes, the emergency descent's
-reference and its refusal of other modes, and flights through the issue's quadruples and a
-lost set (the logic only: flight quality after a failure is the reallocation's)."""
+reference and its refusal of other modes, and in-process mission flights (the runner's own
+detection and reallocation) through a full double set, the issue's quadruples and a lost set:
+the reactions are asserted, the touchdown speeds printed (flight quality is measured elsewhere)."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,10 +27,14 @@ from autopilot.vehicle.failure_reaction import (
 from autopilot.vehicle.mission import MissionItem
 from autopilot.vehicle.modes import FlightMode
 from autopilot.vehicle.phases import Context, FlightSettings
-from gcs_inprocess import InProcessVehicle, circle_mission
+from gcs_inprocess import circle_mission
+from gcs_tools.mission_files import write_wpl
+from gcs_tools.orchestrator.inprocess import MISSION, RunConfig, RunResult
+from gcs_tools.orchestrator.inprocess_mission import run_mission_in_process
 from octo_core.airframe import load_airframe
 from octo_core.geodesy import DEFAULT_HOME, LocalTangentPlane
 from octo_core.state import VehicleState
+from short_mission import short_mission
 
 AIRFRAME = load_airframe()
 DT = 0.002
@@ -268,42 +274,51 @@ def test_the_emergency_descent_disarms_at_touchdown_without_waiting() -> None:
     assert "Disarmed (emergency descent landed)" in a.texts()
 
 
-# --- flights: the plant's rotors off and the commander told (as the detector will tell it) ---------
+# --- flights: the mission runner with the plant's rotors off, the detection telling the Commander ----
 
-def fly_to_hover() -> InProcessVehicle:
-    v = InProcessVehicle()
-    v.run(0.5)
-    assert v.commander.arm(force=True) == ACCEPTED and v.commander.takeoff(2.5) == ACCEPTED
-    v.run(6.0)
-    assert v.commander.mode == FlightMode.AUTO_LOITER and not v.commander.detector.landed
-    return v
+FAULT_S = 4.0  # the short mission is at its first waypoint, 1 m up
 
 
-def fail_in_flight(v: InProcessVehicle, rotors: tuple[int, ...]) -> None:
-    for r in rotors:
-        v.plant.inject_rotor_fault(r, "off", 0.0)
-    v.commander.rotor_health_changed([(r, "off") for r in rotors])
+def fly_through(tmp_path: Path, rotors: tuple[int, ...]) -> tuple[RunResult, dict[str, np.ndarray]]:
+    """The short mission in-process (`octo-sim demo --in-process --mission`), `rotors` off at FAULT_S:
+    the runner's ESC-telemetry detection reallocates and tells the Commander, which reacts."""
+    scenario = tmp_path / "failure.toml"
+    scenario.write_text('[scenario]\nname = "failure"\ndescription = "rotors off"\n' + "".join(
+        f'[[rotor_fault]]\nrotor = {r}\ntype = "off"\nstart_s = {FAULT_S}\n' for r in rotors))
+    mission = write_wpl(tmp_path / "short.waypoints", short_mission())
+    result = run_mission_in_process(RunConfig(case=MISSION, mission=str(mission), scenario=str(scenario)))
+    return result, result.columns
+
+
+def touchdown_speed(c: dict[str, np.ndarray]) -> float:
+    return float(np.max(np.diff(c["z"]) / np.diff(c["t"])))
+
+
+def test_a_double_set_with_full_control_flies_the_mission_on(tmp_path: Path) -> None:
+    assert CLASSES[(1, 6)] == FULL
+    result, c = fly_through(tmp_path, (1, 6))
+    assert result.completed  # to its landing at the last waypoint
+    assert np.hypot(c["x"][-1] - 1.0, c["y"][-1] - 1.0) < 0.05
 
 
 @pytest.mark.parametrize("rotors", [(1, 3, 5, 7), (2, 4, 6, 8)])
-def test_the_quadruples_return_home_by_rtl_and_land(rotors: tuple[int, ...]) -> None:
-    v = fly_to_hover()
-    fail_in_flight(v, rotors)
-    c = v.commander
-    assert (c.mode, c.failure_reaction) == (FlightMode.AUTO_RTL, "rtl")
-    assert v.run_until(lambda: not c.armed, 40.0), "RTL did not end in a disarm"
-    assert "Disarmed (landed)" in v.texts() and f"Failed set {{{','.join(map(str, rotors))}}}: FULL, RTL" in v.texts()
-    pos = np.array(v.log_pos)
-    assert float(np.hypot(*pos[-1, 0:2])) < 0.5  # at home
-    print(f"{rotors}: touchdown {np.diff(pos[:, 2]).max() / v.dt:.2f} m/s")
+def test_the_quadruples_return_home_by_rtl_and_land(tmp_path: Path, rotors: tuple[int, ...]) -> None:
+    result, c = fly_through(tmp_path, rotors)
+    assert not result.completed and c["landed"][-1] == 1.0  # the mission was left for the RTL, down and disarmed
+    after = c["t"] > FAULT_S
+    assert -c["z_ref"][after].min() == pytest.approx(FlightSettings().rtl_altitude)  # the RTL's climb
+    assert np.hypot(c["x"][-1], c["y"][-1]) < 0.05 and c["t"][-1] < 60.0  # at home
+    print(f"{rotors}: touchdown {touchdown_speed(c):.2f} m/s")
 
 
-def test_a_lost_set_in_flight_descends_and_disarms() -> None:
-    v = fly_to_hover()
-    fail_in_flight(v, (1, 2))
-    c = v.commander
-    assert (c.mode, c.failure_reaction) == (FlightMode.AUTO_LAND, EMERGENCY_DESCENT)
-    assert isinstance(c.program, EmergencyDescent)
-    assert v.run_until(lambda: not c.armed, 30.0), "the emergency descent did not end in a disarm"
-    assert "Disarmed (emergency descent landed)" in v.texts()
-    print(f"(1, 2): touchdown {np.diff(np.array(v.log_pos)[:, 2]).max() / v.dt:.2f} m/s (no reallocation yet)")
+def test_a_lost_set_descends_where_it_was_with_the_yaw_left_free_and_disarms(tmp_path: Path) -> None:
+    assert CLASSES[(1, 2)] == LOST
+    result, c = fly_through(tmp_path, (1, 2))
+    assert not result.completed and c["landed"][-1] == 1.0 and c["t"][-1] < 30.0  # down and disarmed
+    detected = int(np.argmax((c["eta1"] == 0.0) & (c["eta2"] == 0.0)))  # both reallocated away: the Commander told
+    held = slice(detected + 2, None)
+    assert np.ptp(c["x_ref"][held]) < 1e-9 and np.ptp(c["y_ref"][held]) < 1e-9  # the position where it began
+    z_rate = np.diff(c["z_ref"][held]) / np.diff(c["t"][held])
+    assert z_rate.max() <= FlightSettings().emergency_descent_speed + 1e-6
+    np.testing.assert_allclose(c["yaw_ref"][held], c["yaw"][held], atol=1e-6)
+    print(f"(1, 2): touchdown {touchdown_speed(c):.2f} m/s")
