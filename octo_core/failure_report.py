@@ -52,7 +52,7 @@ ESC_FAILURE_NAMES = {ESC_FAILURE_OVER_CURRENT: "over_current", ESC_FAILURE_OVER_
 KIND_FAILURE_FLAGS = {"stuck": ESC_FAILURE_MOTOR_STUCK, "off": ESC_FAILURE_GENERIC, "slow": ESC_FAILURE_GENERIC,
                       "mismatch": ESC_FAILURE_GENERIC, "efficiency": ESC_FAILURE_GENERIC}
 
-FAILURE_REACTIONS = ("continue", "hold", "rtl", "land", "emergency descent")
+FAILURE_REACTIONS = ("continue", "hold", "rtl", "land", "emergency_descent")  # Commander.failure_reaction's names
 FAIL_ACT_NAME = "FAIL_ACT"
 UNKNOWN_REACTION_CODE = 255
 

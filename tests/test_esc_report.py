@@ -17,6 +17,7 @@ from autopilot.gcs.telemetry import (
     Telemetry,
     control_intervals,
 )
+from autopilot.vehicle.failure_reaction import SEVERITY
 from autopilot.vehicle.rotor_health import STALE_S
 from gcs_inprocess import InProcessVehicle
 from gcs_tools import telemetry_schema as schema
@@ -146,6 +147,12 @@ def test_fail_act_names_the_reaction_in_force(flying) -> None:
         assert fail_act() == fr.FAILURE_REACTIONS.index("rtl") + 1
     finally:
         c.failure_reaction = None
+
+
+def test_every_reaction_the_commander_can_take_has_a_fail_act_code() -> None:
+    """The reporting vocabulary is the reaction logic's (autopilot.vehicle.failure_reaction)."""
+    assert set(SEVERITY) == set(fr.FAILURE_REACTIONS)
+    assert all(fr.reaction_code(name) != fr.UNKNOWN_REACTION_CODE for name in SEVERITY)
 
 
 # --- the ground side: schema, status fields, watch -----------------------------------------------
