@@ -68,6 +68,13 @@ class VehicleState:
         """ZYX Euler angles [roll, pitch, yaw] in rad."""
         return euler_from_quaternion(self.quaternion)
 
+    @property
+    def tilt_deg(self) -> float:
+        """The angle between the body z axis and the vertical, deg: acos of R e3's down component."""
+        w, x, y, z = (float(v) for v in self.quaternion)
+        n2 = w * w + x * x + y * y + z * z
+        return math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y) / n2))))
+
     def is_finite(self) -> bool:
         """True when every numeric field is finite."""
         return all(

@@ -274,6 +274,27 @@ def test_the_emergency_descent_disarms_at_touchdown_without_waiting() -> None:
     assert "Disarmed (emergency descent landed)" in a.texts()
 
 
+def test_the_emergency_descent_cuts_the_motors_when_the_attitude_is_gone() -> None:
+    """Tilted beyond FD_FAIL_TILT a lost set cannot right itself: the motors are cut (disarm)."""
+    a = emergency()
+    c = a.commander
+    limit = math.radians(c.settings.attitude_failure_deg)
+    a.state = VehicleState(position_ned=np.array([1.0, 2.0, -1.5]), quaternion=yawed(0.3, roll=limit - 0.05))
+    a.tick(10)
+    assert c.armed  # within the limit: the descent goes on
+    a.state = VehicleState(position_ned=np.array([1.0, 2.0, -1.5]), quaternion=yawed(0.3, roll=limit + 0.05))
+    a.tick()
+    assert not c.armed and c.failure_reaction is None
+    assert any(t.startswith("Attitude failure") for t in a.texts())
+
+
+def test_a_tilt_outside_an_emergency_descent_cuts_nothing() -> None:
+    a = Airborne()
+    a.state = VehicleState(position_ned=np.array([1.0, 2.0, -2.0]), quaternion=yawed(0.3, roll=math.radians(80)))
+    a.tick(5)
+    assert a.commander.armed
+
+
 # --- flights: the mission runner with the plant's rotors off, the detection telling the Commander ----
 
 FAULT_S = 4.0  # the short mission is at its first waypoint, 1 m up
@@ -312,11 +333,15 @@ def test_the_quadruples_return_home_by_rtl_and_land(tmp_path: Path, rotors: tupl
 
 
 def test_a_lost_set_descends_where_it_was_with_the_yaw_left_free_and_disarms(tmp_path: Path) -> None:
+    """Until its attitude is gone (then the motors are cut: the run goes on to the wreck at rest)."""
     assert CLASSES[(1, 2)] == LOST
     result, c = fly_through(tmp_path, (1, 2))
     assert not result.completed and c["landed"][-1] == 1.0 and c["t"][-1] < 30.0  # down and disarmed
     detected = int(np.argmax((c["eta1"] == 0.0) & (c["eta2"] == 0.0)))  # both reallocated away: the Commander told
-    held = slice(detected + 2, None)
+    tilt = np.degrees(np.arccos(np.cos(c["roll"]) * np.cos(c["pitch"])))
+    gone = detected + int(np.argmax(tilt[detected:] > FlightSettings().attitude_failure_deg))
+    held = slice(detected + 2, gone)
+    assert gone > detected + 2
     assert np.ptp(c["x_ref"][held]) < 1e-9 and np.ptp(c["y_ref"][held]) < 1e-9  # the position where it began
     z_rate = np.diff(c["z_ref"][held]) / np.diff(c["t"][held])
     assert z_rate.max() <= FlightSettings().emergency_descent_speed + 1e-6

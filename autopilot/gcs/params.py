@@ -243,6 +243,8 @@ def build_table(controller: AbsmcController, settings: FlightSettings,
             doc="failed rotors a full-control set may have for COM_ACT_FAIL_ACT (more: COM_ACT_DEG_ACT)")
     setting("COM_ACT_DESC_SPD", "emergency_descent_speed", 0.1, 3.0,
             doc="emergency descent of a set that is lost, m/s")
+    setting("FD_FAIL_TILT", "attitude_failure_deg", 10.0, 180.0,
+            doc="emergency descent: tilt beyond which the motors are cut (PX4's FD_FAIL_R/P), deg; 180 off")
     for name, (initial, apply) in (stream_rates or {}).items():
         defs.append(ParamDef(name, 0.0, 1000.0, apply, initial, doc="stream rate, Hz (0: off)"))
     defs.append(ParamDef(FAILURE_INJECTION_PARAM, 0.0, 1.0, lambda v: None, 0.0, integer=True, param_type=INT32,

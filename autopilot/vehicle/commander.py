@@ -167,8 +167,15 @@ class Commander:
                 self._landing = False
                 self._taken_off = True
                 self.statustext(mavlink.MAV_SEVERITY_INFO, "Takeoff detected")
-        if self.failure_reaction == EMERGENCY_DESCENT and self.armed and self.detector.landed:
-            self._disarm("emergency descent landed")  # at once: a lost set must not idle on the ground
+        if self.failure_reaction == EMERGENCY_DESCENT and self.armed:
+            if self.detector.landed:
+                self._disarm("emergency descent landed")  # at once: a lost set must not idle on the ground
+            elif state.tilt_deg > self.settings.attitude_failure_deg:
+                # The attitude is gone (a lost set cannot right itself): thrust would only drive the
+                # vehicle into the ground, so cut it, as PX4's failure detector (FD_FAIL_R/P) terminates.
+                self.statustext(mavlink.MAV_SEVERITY_EMERGENCY,
+                                f"Attitude failure ({state.tilt_deg:.0f} deg): motors off")
+                self._disarm("attitude failure")
         ctx = self.context(state)
         if self.armed and not self._on_ground_idle and self.program is not None:
             self.program.advance(t, ctx)

@@ -52,6 +52,7 @@ class FlightSettings:
     fail_action_degraded: int = 3    # full control with more failed, or hover only (COM_ACT_DEG_ACT)
     fail_full_max: int = 2           # failed rotors that still count as "full" (COM_ACT_FULL_MAX)
     emergency_descent_speed: float = 1.0  # m/s, the descent of a lost set (COM_ACT_DESC_SPD)
+    attitude_failure_deg: float = 60.0  # tilt beyond which a lost set's descent cuts the motors (FD_FAIL_R/P)
 
 
 @dataclass

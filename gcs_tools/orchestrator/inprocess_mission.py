@@ -11,8 +11,8 @@ when the mission ends in the air, disarm once landed. In place of the simulator 
 plant's state goes to the loop directly and its motor commands come back the same tick, as in
 the case runner (gcs_tools.orchestrator.inprocess), whose files it writes (the plant's world
 columns included) and whose ESC reports feed the rotor-fault detection (its changes go to the
-commander as the link runner's do). The run ends once landed and disarmed, at `--duration`, CRASH_TAIL_S after
-a crash, or at MISSION_TIME_LIMIT_S.
+commander as the link runner's do). The run ends once disarmed with the plant at rest on the
+ground, at `--duration`, CRASH_TAIL_S after a crash, or at MISSION_TIME_LIMIT_S.
 
 What differs from the whole stack, and why the two trajectories agree only to a tolerance
 (docs/MISSIONS.md, "In-process missions"; tests/test_inprocess_mission.py measures it): the
@@ -181,8 +181,8 @@ def run_mission_in_process(cfg: RunConfig, progress: Callable[[float, float], No
         if progress is not None and t >= next_report:
             progress(t, total)
             next_report = t + PROGRESS_EVERY_S
-        if script.after_tick() and cfg.duration is None:
-            break
+        if script.after_tick() and cfg.duration is None and plant.landed and plant.crash_time_s is None:
+            break  # over, and the vehicle at rest (a disarm in the air lets it fall first; a crash has its tail)
         if plant.crash_time_s is not None and t - plant.crash_time_s >= CRASH_TAIL_S and cfg.duration is None:
             break  # the mission cannot go on
     wall = time.perf_counter() - wall0
