@@ -308,4 +308,7 @@ def test_mavsdk_failure_plugin_stops_a_motor_in_the_plant(tmp_path: Path) -> Non
     assert np.all(w3[off] < 1.0), "rotor 3 still spinning after MAVSDK's OFF"
     assert np.all(w4[off] > 100.0), "rotor 4 stopped too"
     after = t > t_ok + 0.5
-    assert after.any() and np.all(fault3[after] == 0.0) and np.median(w3[after]) > 100.0
+    assert after.any() and np.all(fault3[after] == 0.0), "MAVSDK's OK cleared the plant's fault"
+    # The autopilot isolated rotor 3 and reallocated without it; a rotor it stopped stays out of
+    # its allocation until the flight restarts (docs/DESIGN.md §11.4), while the others fly on.
+    assert np.all(w3[after] < 1.0) and np.all(w4[after] > 100.0)
