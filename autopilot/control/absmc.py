@@ -86,6 +86,7 @@ LAW_LINEAR_SPEED, LAW_LINEAR_THRUST = 0.0, 1.0
 # Scalar memory.
 M_INIT, M_FILT, M_WPREV, M_NHIST, M_REF, M_HASREF, M_OBS = 0, 1, 5, 9, 10, 22, 23
 M_DHAT = M_OBS + OBS_FEEDFORWARD  # the observer's feed-forward [Fx, Fy, Fz (NED), τx, τy, τz (FRD)]
+M_DHAT_RAW = M_OBS + 6  # the observer's first-stage d̂, same order (autopilot.control.observer's memory)
 N_MEM = M_OBS + N_OBS_MEM
 # Plausibility bounds for the state and the reference.
 MAX_POSITION_M = 1.0e4
