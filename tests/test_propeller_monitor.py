@@ -15,9 +15,12 @@ from autopilot.vehicle.propeller_monitor import (
     EFFICIENCY,
     HEALTHY,
     HOLD_S,
+    N_PARAMS,
+    P_WEIGHTS,
     RECOVER_S,
     PropellerMonitor,
     deficit_fit,
+    state_slices,
 )
 from octo_core.airframe import load_airframe
 from octo_core.rates import CONTROL_RATE_HZ, PHYSICS_RATE_HZ, steps_per_period
@@ -162,12 +165,11 @@ def test_the_thrust_deficit_is_read_along_the_tilted_body_axis() -> None:
     """deficit_fit rotates the NED force into the body frame: a tilted vehicle's thrust deficit."""
     quat = np.array([math.cos(0.2), 0.0, math.sin(0.2), 0.0])
     r = np.array([2.0, 0.1, -0.2, 0.03])
-    residual = np.zeros(4)
-    weights = np.ones(4)
-    delta, explained = np.zeros(N), np.zeros(N)
-    deficit_fit(estimate_of(r, quat), quat, np.full(N, HOVER_N), B, weights, np.ones(N, dtype=np.bool_),
-                0.0, 0.0, 0.0, residual, np.zeros(N), np.zeros(N), delta, explained)
-    np.testing.assert_allclose(residual, r, atol=1e-12)
+    params = np.zeros(N_PARAMS)
+    params[P_WEIGHTS:P_WEIGHTS + 4] = 1.0
+    state = np.zeros(state_slices(N)["weakest"].stop)
+    deficit_fit(estimate_of(r, quat), quat, np.full(N, HOVER_N), B, np.ones(N, dtype=np.bool_), params, state)
+    np.testing.assert_allclose(state[state_slices(N)["residual"]], r, atol=1e-12)
 
 
 def test_a_candidate_must_hold() -> None:

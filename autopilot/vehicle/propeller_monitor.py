@@ -30,11 +30,12 @@ from autopilot.control.gains import preset
 from octo_core.airframe import Airframe
 from octo_core.jit import kernel
 
-DELTA_ON = 0.3  # a fitted deficit fraction 1 − η̂ beyond this is a candidate fault
+DELTA_ON = 0.35  # the signature's weakest row shows at least this deficit fraction 1 − η: a candidate
 FIT_MIN = 0.8  # the rotor's column must explain this fraction of the weighted ‖r‖²
 HOLD_S = 0.05  # the same candidate this long: flagged
 RESIDUAL_TAU_S = 0.025  # the residual's smoothing: the chatter the motors do not follow
 THRUST_WEIGHT = 0.0  # the thrust row's weight: it lumps the unknown mass and lift with the fault
+SIGNIFICANT_SHARE = 0.1  # a row is part of a rotor's signature when (b_ki / max_j |b_kj|)² reaches this
 MIN_THRUST_FRACTION = 0.25  # of the hover thrust per rotor: below it the fit of that rotor is not trusted
 ETA_TAU_S = 0.05  # the time constant with which a flagged rotor's η̂ follows the fit
 CLEAR_DELTA = 0.1  # a flagged rotor whose η̂ stays above 1 − CLEAR_DELTA ...
@@ -44,49 +45,65 @@ HEALTHY = ""
 EFFICIENCY = "efficiency"
 
 
+P_WEIGHTS, P_MIN_THRUST, P_LAG, P_SMOOTHING, P_HOVER, N_PARAMS = 0, 4, 5, 6, 7, 8  # deficit_fit's `params`
+
+
+def state_slices(n: int) -> dict[str, slice]:
+    """deficit_fit's `state` for n rotors: the residual r (4), then per rotor the thrust through
+    the observer's lag, the thrust as the residual sees it, the fitted delta and explained fraction."""
+    return {"residual": slice(0, 4), "thrust_lag": slice(4, 4 + n), "thrust_seen": slice(4 + n, 4 + 2 * n),
+            "delta": slice(4 + 2 * n, 4 + 3 * n), "explained": slice(4 + 3 * n, 4 + 4 * n),
+            "weakest": slice(4 + 4 * n, 4 + 5 * n)}
+
+
 @kernel
-def deficit_fit(dhat: np.ndarray, quat: np.ndarray, x5: np.ndarray, B: np.ndarray, weights: np.ndarray,
-                candidate: np.ndarray, min_thrust: float, lag: float, smoothing: float, r: np.ndarray,
-                thrust_lag: np.ndarray, thrust_seen: np.ndarray, delta: np.ndarray, explained: np.ndarray) -> int:
+def deficit_fit(dhat: np.ndarray, quat: np.ndarray, x5: np.ndarray, B: np.ndarray, candidate: np.ndarray,
+                params: np.ndarray, state: np.ndarray) -> int:
     """Fit the body-frame deficit r onto each candidate rotor's column of B (weights W per row).
 
     r is [(R e3)·d̂_F, −d̂_τ] (R e3 the body z axis in NED, eq. 4) smoothed by
-    r ← a r + (1 − a) r_now, a = `smoothing`, kept in `r`. The thrusts go through what the
-    deficit went through: the observer's first-order lag (a = `lag`, docs/DESIGN.md §11.3),
-    kept in `thrust_lag`, then the same smoothing, kept in `thrust_seen` (x̄5). For rotor i,
-    α_i = b_iᵀWr / b_iᵀWb_i, delta_i = α_i / x̄5_i (the fitted 1 − η_i) and
-    explained_i = α_i² b_iᵀWb_i / rᵀWr (the fraction of ‖r‖²_W its column explains). Rotors
-    not candidates, with x̄5_i < min_thrust or a zero column get 0 and 0. Returns the rotor
+    r ← a r + (1 − a) r_now, a = params[P_SMOOTHING]. The thrusts go through what the deficit
+    went through: the observer's first-order lag (a = params[P_LAG], docs/DESIGN.md §11.3),
+    then the same smoothing (x̄5). For rotor i, α_i = b_iᵀWr / b_iᵀWb_i, delta_i = α_i / x̄5_i
+    (the fitted 1 − η_i) and explained_i = α_i² b_iᵀWb_i / rᵀWr (the fraction of ‖r‖²_W its
+    column explains). Rotors not candidates, with x̄5_i < params[P_MIN_THRUST] or a zero
+    column get 0 and 0. All of it is kept in `state` (state_slices). Returns the rotor
     (0-based) with the largest explained fraction among those with delta > 0, else −1."""
+    n = B.shape[1]
+    lag, smoothing, hover_sq = params[P_LAG], params[P_SMOOTHING], params[P_HOVER] ** 2
     qw, qx, qy, qz = quat[0], quat[1], quat[2], quat[3]
     now_z = (2.0 * (qx * qz + qw * qy) * dhat[0] + 2.0 * (qy * qz - qw * qx) * dhat[1]
              + (1.0 - 2.0 * (qx * qx + qy * qy)) * dhat[2])
-    r[0] = smoothing * r[0] + (1.0 - smoothing) * now_z
+    state[0] = smoothing * state[0] + (1.0 - smoothing) * now_z
     for k in range(3):
-        r[1 + k] = smoothing * r[1 + k] - (1.0 - smoothing) * dhat[3 + k]
+        state[1 + k] = smoothing * state[1 + k] - (1.0 - smoothing) * dhat[3 + k]
     rwr = 0.0
     for k in range(4):
-        rwr += weights[k] * r[k] * r[k]
+        rwr += params[P_WEIGHTS + k] * state[k] * state[k]
     best, best_explained = -1, 0.0
-    for i in range(B.shape[1]):
-        thrust_lag[i] = lag * thrust_lag[i] + (1.0 - lag) * x5[i]
-        thrust_seen[i] = smoothing * thrust_seen[i] + (1.0 - smoothing) * thrust_lag[i]
-        delta[i] = 0.0
-        explained[i] = 0.0
-        if not candidate[i] or thrust_seen[i] < min_thrust:
-            continue
+    for i in range(n):
+        held = lag * state[4 + i] + (1.0 - lag) * x5[i]
+        seen = smoothing * state[4 + n + i] + (1.0 - smoothing) * held
+        state[4 + i], state[4 + n + i] = held, seen
+        delta, explained, weakest = 0.0, 0.0, math.inf
         gwr, gwg = 0.0, 0.0
-        for k in range(4):
-            gwr += weights[k] * B[k, i] * r[k]
-            gwg += weights[k] * B[k, i] * B[k, i]
-        if gwg <= 0.0:
-            continue
-        alpha = gwr / gwg
-        delta[i] = alpha / thrust_seen[i]
-        if rwr > 0.0:
-            explained[i] = alpha * alpha * gwg / rwr
-        if delta[i] > 0.0 and explained[i] > best_explained:
-            best, best_explained = i, explained[i]
+        if candidate[i] and seen >= params[P_MIN_THRUST]:
+            for k in range(4):
+                weighted = params[P_WEIGHTS + k] * B[k, i]
+                gwr += weighted * state[k]
+                gwg += weighted * B[k, i]
+                if weighted * B[k, i] * hover_sq >= SIGNIFICANT_SHARE:  # a row of the rotor's signature
+                    weakest = min(weakest, state[k] / (B[k, i] * seen))
+        if gwg > 0.0:
+            alpha = gwr / gwg
+            delta = alpha / seen
+            if rwr > 0.0:
+                explained = alpha * alpha * gwg / rwr
+            if delta > 0.0 and explained > best_explained:
+                best, best_explained = i, explained
+        state[4 + 2 * n + i] = delta
+        state[4 + 3 * n + i] = explained
+        state[4 + 4 * n + i] = weakest if gwg > 0.0 and weakest < math.inf else 0.0
     return best
 
 
@@ -101,9 +118,13 @@ class PropellerMonitor:
         hover = airframe.mass_kg * airframe.gravity / self.n
         # One rotor's whole hover thrust lost is one unit in every row (docs/design-propfdi.md).
         self.row_scale = hover * np.abs(self.healthy_B).max(axis=1)
-        self.weights = 1.0 / self.row_scale ** 2
+        self.params = np.zeros(N_PARAMS)
+        self.weights = self.params[P_WEIGHTS:P_WEIGHTS + 4]
+        self.weights[:] = 1.0 / self.row_scale ** 2
         self.weights[0] *= THRUST_WEIGHT
         self.min_thrust = MIN_THRUST_FRACTION * hover
+        self.params[P_MIN_THRUST] = self.min_thrust
+        self.params[P_HOVER] = hover
         self.reset()
 
     def reset(self) -> None:
@@ -111,11 +132,14 @@ class PropellerMonitor:
         n = self.n
         self.kinds: list[str] = [HEALTHY] * n
         self.efficiency_estimate = np.ones(n)
-        self.delta = np.zeros(n)  # the last fit: 1 − η̂ per rotor relative to the B given
-        self.explained = np.zeros(n)
-        self.residual = np.zeros(4)  # the smoothed body-frame deficit [T (N), τx, τy, τz (N m)]
-        self.thrust_lag = np.zeros(n)  # the thrusts through the observer's lag
-        self.thrust_seen = np.zeros(n)  # ... and the residual's smoothing (N)
+        slices = state_slices(n)
+        self.state = np.zeros(slices["weakest"].stop)
+        self.residual = self.state[slices["residual"]]  # the smoothed body-frame deficit [T (N), τx, τy, τz (N m)]
+        self.thrust_lag = self.state[slices["thrust_lag"]]  # the thrusts through the observer's lag
+        self.thrust_seen = self.state[slices["thrust_seen"]]  # ... and the residual's smoothing (N)
+        self.delta = self.state[slices["delta"]]  # the last fit: 1 − η̂ per rotor relative to the B given
+        self.explained = self.state[slices["explained"]]
+        self.weakest = self.state[slices["weakest"]]  # the smallest deficit fraction over the signature's rows
         self.statistic = 0.0  # the last tick's test statistic: the best rotor's delta when its fit passes
         self.best = -1  # the last tick's best rotor (0-based; −1 none)
         self._candidate = np.ones(n, dtype=np.bool_)
@@ -124,6 +148,8 @@ class PropellerMonitor:
         self._recover_since = np.full(n, math.nan)
         self._t: float | None = None
         self._smoothed = False  # the residual filter has a past (else it starts at the estimate)
+        self._excluding = False  # the last call excluded rotors: the candidate mask must be rebuilt
+        self._dt = 0.0  # the period of the filters' coefficients in params
 
     def failed(self) -> dict[int, float]:
         """The flagged rotors, 1-based, with their estimated efficiency."""
@@ -150,17 +176,22 @@ class PropellerMonitor:
             self._smoothed = False
             return changes
         candidate = self._candidate
-        candidate[:] = True
-        for rotor in excluded:
-            candidate[rotor - 1] = False
-        smoothing = math.exp(-dt / RESIDUAL_TAU_S) if self._smoothed else 0.0
-        lag = math.exp(-self.observer_bw * dt) if self._smoothed else 0.0
-        best = deficit_fit(dhat6, quat4, x5, B, self.weights, candidate, self.min_thrust, lag, smoothing,
-                           self.residual, self.thrust_lag, self.thrust_seen, self.delta, self.explained)
+        if excluded or self._excluding:
+            candidate[:] = True
+            for rotor in excluded:
+                candidate[rotor - 1] = False
+            self._excluding = bool(excluded)
+        if not self._smoothed:  # start the filters at the estimate and the thrusts
+            self.params[P_SMOOTHING] = self.params[P_LAG] = self._dt = 0.0
+        elif dt != self._dt:  # the filters' coefficients, for a new period
+            self._dt = dt
+            self.params[P_SMOOTHING] = math.exp(-dt / RESIDUAL_TAU_S)
+            self.params[P_LAG] = math.exp(-self.observer_bw * dt)
+        best = deficit_fit(dhat6, quat4, x5, B, candidate, self.params, self.state)
         self._smoothed = True
         self.best = best
         testable = best >= 0 and self.kinds[best] == HEALTHY and self.explained[best] >= FIT_MIN
-        self.statistic = self.delta[best] if testable else 0.0
+        self.statistic = self.weakest[best] if testable else 0.0
         if self.statistic >= DELTA_ON:
             if best != self._pending:
                 self._pending, self._pending_since = best, t
@@ -171,11 +202,13 @@ class PropellerMonitor:
                 changes.append((best + 1, EFFICIENCY))
         else:
             self._pending = -1
-        for i in range(self.n):
-            if self.kinds[i] == HEALTHY or not candidate[i] or changes and changes[-1][0] == i + 1:
-                continue
-            self._follow(i, t, dt, B, changes)
+        if EFFICIENCY in self.kinds:  # some rotor flagged: its η̂ follows the fit
+            for i in range(self.n):
+                if self.kinds[i] == HEALTHY or not candidate[i] or changes and changes[-1][0] == i + 1:
+                    continue
+                self._follow(i, t, dt, B, changes)
         return changes
+
 
     def _fitted_efficiency(self, i: int, B: np.ndarray) -> float:
         """η̂_i = s_i (1 − delta_i), s_i the scale of B's column against the healthy one: the
