@@ -64,7 +64,8 @@ def latency_table(fault_at: float, after: float) -> None:
 
 
 def false_alarms(minutes: float) -> None:
-    print(f"False alarms (threshold DELTA_ON = {DELTA_ON:g} on the fitted 1 − η̂, held {HOLD_S * 1e3:.0f} ms)")
+    print(f"False alarms (threshold DELTA_ON = {DELTA_ON:g} on the weakest signature row's 1 − η̂, "
+          f"held {HOLD_S * 1e3:.0f} ms)")
     flights = [("windy-moderate, realistic, circle", "circle", "realistic", 60 * minutes, "windy-moderate", 1.0),
                ("moderate-turbulence, realistic, circle", "circle", "realistic", 60 * minutes,
                 "moderate-turbulence", 1.0),
@@ -77,10 +78,10 @@ def false_alarms(minutes: float) -> None:
         start = time.perf_counter()
         flight = fly(case, profile, seconds, scenario=scenario, mass_scale=mass)
         held = held_statistic(flight)
+        margin = f"margin x{DELTA_ON / held:.1f}" if held >= 1e-3 else "none held"
         print(f"  {label:40s} {seconds:5.0f} s: alarms {len(flight.events)}, largest statistic "
               f"{flight.statistic.max():.3f} (x{flight.statistic.max() / DELTA_ON:.2f} of the threshold), "
-              f"held {held:.3f} (x{held / DELTA_ON:.2f}; margin x{DELTA_ON / held if held else float('inf'):.1f})"
-              f"  [{time.perf_counter() - start:.0f} s wall]")
+              f"held {held:.3f} ({margin})  [{time.perf_counter() - start:.0f} s wall]")
 
 
 def cost() -> None:

@@ -9,10 +9,13 @@ frame, with b_i column i of the effectiveness matrix B (eq. 6, rows [T, τx, τy
     r = [e3ᵀ Rᵀ d̂, −d̂_τ] ≈ (1 − η_i) x5_i b_i              (a single fault)
 
 The monitor fits r onto each rotor's column by weighted least squares (the weights make one
-rotor's hover deficit a unit in every row) and flags the rotor whose column explains r when
-its fitted deficit fraction and the fraction of r it explains both pass their thresholds for a
-hold time. On a coaxial arm the upper and lower rotors share the thrust, roll and pitch rows
-and differ in the sign of the yaw row, which tells them apart. Design, formulas and
+rotor's hover deficit a unit in every torque row; the thrust row, which lumps the unknown
+mass and lift with the fault, gets none) and flags the rotor whose column explains most of r
+when every row of its signature shows a deficit fraction beyond DELTA_ON and the column
+explains FIT_MIN of r, both for HOLD_S. On a coaxial arm the upper and lower rotors share
+the thrust, roll and pitch rows and differ in the sign of the yaw row, which tells them
+apart. A flagged rotor's η̂ is kept relative to the healthy airframe, so it survives the
+allocation being reconfigured with it (and the deficit leaving d̂). Design, formulas and
 thresholds: docs/design-propfdi.md.
 
 A pure state machine over arrays like RotorHealthMonitor: `update` takes the time, the
@@ -140,7 +143,7 @@ class PropellerMonitor:
         self.delta = self.state[slices["delta"]]  # the last fit: 1 − η̂ per rotor relative to the B given
         self.explained = self.state[slices["explained"]]
         self.weakest = self.state[slices["weakest"]]  # the smallest deficit fraction over the signature's rows
-        self.statistic = 0.0  # the last tick's test statistic: the best rotor's delta when its fit passes
+        self.statistic = 0.0  # the last tick's test statistic: the best rotor's weakest row when its fit passes
         self.best = -1  # the last tick's best rotor (0-based; −1 none)
         self._candidate = np.ones(n, dtype=np.bool_)
         self._pending = -1
@@ -208,7 +211,6 @@ class PropellerMonitor:
                     continue
                 self._follow(i, t, dt, B, changes)
         return changes
-
 
     def _fitted_efficiency(self, i: int, B: np.ndarray) -> float:
         """η̂_i = s_i (1 − delta_i), s_i the scale of B's column against the healthy one: the
