@@ -9,6 +9,8 @@ default gains with the observer on):
   realistic profile, and the ideal profile's Case 1 step and Case 2 circle and the 30 %
   payload (mass ×1.3, both profiles): the alarms, the largest per-tick test statistic and the
   largest one held for HOLD_S (the decision's), each against DELTA_ON;
+- reconfiguration: rotor 3 at efficiency 0 and 0.5, the allocation's columns scaled by η̂
+  0.5 s after the onset: the rotor stays flagged, alone, and η̂ after 5 s;
 - the cost of one `update` call (best of 5 passes of 10 000 calls).
 
     python benchmarks/propeller_monitor.py [--minutes 10] [--fault-at 15] [--after 0.6]
@@ -63,6 +65,16 @@ def latency_table(fault_at: float, after: float) -> None:
             print(f"  efficiency {efficiency:g} {profile:9s} worst {worst:.0f} ms | " + " | ".join(cells))
 
 
+def reconfigured(fault_at: float) -> None:
+    print("Reconfigured: rotor 3 faulty at the onset, columns scaled by η̂ 0.5 s after it; 5 s after it:")
+    for efficiency in (0.0, 0.5):
+        for profile in ("ideal", "realistic"):
+            flight = fly("circle", profile, fault_at + 5.0, fault=(fault_at, 3, efficiency),
+                         reconfigure_at=fault_at + 0.5)
+            print(f"  efficiency {efficiency:g} {profile:9s} changes {[(r, k) for _, r, k in flight.events]}, "
+                  f"η̂ {np.round(flight.efficiency_estimate, 3).tolist()}")
+
+
 def false_alarms(minutes: float) -> None:
     print(f"False alarms (threshold DELTA_ON = {DELTA_ON:g} on the weakest signature row's 1 − η̂, "
           f"held {HOLD_S * 1e3:.0f} ms)")
@@ -108,6 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     cost()
     latency_table(args.fault_at, args.after)
+    reconfigured(args.fault_at)
     false_alarms(args.minutes)
     return 0
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from autopilot.control.absmc import M_DHAT_RAW, AbsmcController
+from autopilot.control.allocation import pseudo_inverses
 from autopilot.control.references import paper_case, sample_trajectory
 from autopilot.vehicle.propeller_monitor import (
     DELTA_ON,
@@ -194,9 +195,12 @@ class Flight:
 
 
 def fly(case: str, profile: str, seconds: float, scenario: str | None = None,
-        fault: tuple[float, int, float] | None = None, mass_scale: float = 1.0, seed: int = 0) -> Flight:
+        fault: tuple[float, int, float] | None = None, mass_scale: float = 1.0, seed: int = 0,
+        reconfigure_at: float | None = None) -> Flight:
     """The in-process loop (gcs_tools.orchestrator.inprocess.run_in_process) with the monitor
-    after each controller period: fault = (t, rotor, efficiency) injected into the plant."""
+    after each controller period: fault = (t, rotor, efficiency) injected into the plant; at
+    `reconfigure_at` the allocation's columns are scaled by the monitor's η̂ (a stand-in for
+    the reconfiguration of issue 11 item 3)."""
     plant = Plant(AIRFRAME, profile=profile, seed=seed, mass_scale=mass_scale,
                   scenario=load_scenario(scenario, n_rotors=N) if scenario is not None else None)
     ctl = AbsmcController(AIRFRAME)
@@ -213,6 +217,9 @@ def fly(case: str, profile: str, seconds: float, scenario: str | None = None,
             plant.inject_rotor_fault(fault[1], "efficiency", fault[2])
         if flight.onset_s is None and plant.rotor_fault_codes.any():
             flight.onset_s = t
+        if reconfigure_at is not None and abs(t - reconfigure_at) < 0.5 * DT:
+            ctl.B = np.ascontiguousarray(B * monitor.efficiency_estimate)
+            ctl.Bpinv, ctl.B3pinv = pseudo_inverses(ctl.B)
         meas = plant.measured_array()
         ctl.update_array(meas, refs[k], DT)
         for rotor, kind in monitor.update(t, ctl.mem[M_DHAT_RAW:M_DHAT_RAW + 6], meas[6:10], ctl.x5, ctl.B,
