@@ -9,8 +9,9 @@ default gains with the observer on):
   realistic profile, and the ideal profile's Case 1 step and Case 2 circle and the 30 %
   payload (mass ×1.3, both profiles): the alarms, the largest per-tick test statistic and the
   largest one held for HOLD_S (the decision's), each against DELTA_ON;
-- reconfiguration: rotor 3 at efficiency 0 and 0.5, the allocation's columns scaled by η̂
-  0.5 s after the onset: the rotor stays flagged, alone, and η̂ after 5 s;
+- reconfiguration: rotor 3 at efficiency 0 and 0.5, the controller reallocated with η̂
+  (`set_rotor_efficiency`, docs/DESIGN.md §11.4) 0.5 s after the onset: the rotor stays
+  flagged, alone, and η̂ after 5 s;
 - the cost of one `update` call (best of 5 passes of 10 000 calls).
 
     python benchmarks/propeller_monitor.py [--minutes 10] [--fault-at 15] [--after 0.6]
@@ -66,7 +67,7 @@ def latency_table(fault_at: float, after: float) -> None:
 
 
 def reconfigured(fault_at: float) -> None:
-    print("Reconfigured: rotor 3 faulty at the onset, columns scaled by η̂ 0.5 s after it; 5 s after it:")
+    print("Reallocated: rotor 3 faulty at the onset, set_rotor_efficiency(η̂) 0.5 s after it; 5 s after it:")
     for efficiency in (0.0, 0.5):
         for profile in ("ideal", "realistic"):
             flight = fly("circle", profile, fault_at + 5.0, fault=(fault_at, 3, efficiency),

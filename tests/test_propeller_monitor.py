@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from autopilot.control.absmc import M_DHAT_RAW, AbsmcController
-from autopilot.control.allocation import pseudo_inverses
 from autopilot.control.references import paper_case, sample_trajectory
 from autopilot.vehicle.propeller_monitor import (
     DELTA_ON,
@@ -199,8 +198,7 @@ def fly(case: str, profile: str, seconds: float, scenario: str | None = None,
         reconfigure_at: float | None = None) -> Flight:
     """The in-process loop (gcs_tools.orchestrator.inprocess.run_in_process) with the monitor
     after each controller period: fault = (t, rotor, efficiency) injected into the plant; at
-    `reconfigure_at` the allocation's columns are scaled by the monitor's η̂ (a stand-in for
-    the reconfiguration of issue 11 item 3)."""
+    `reconfigure_at` the controller reallocates with the monitor's η̂ (docs/DESIGN.md §11.4)."""
     plant = Plant(AIRFRAME, profile=profile, seed=seed, mass_scale=mass_scale,
                   scenario=load_scenario(scenario, n_rotors=N) if scenario is not None else None)
     ctl = AbsmcController(AIRFRAME)
@@ -218,8 +216,7 @@ def fly(case: str, profile: str, seconds: float, scenario: str | None = None,
         if flight.onset_s is None and plant.rotor_fault_codes.any():
             flight.onset_s = t
         if reconfigure_at is not None and abs(t - reconfigure_at) < 0.5 * DT:
-            ctl.B = np.ascontiguousarray(B * monitor.efficiency_estimate)
-            ctl.Bpinv, ctl.B3pinv = pseudo_inverses(ctl.B)
+            ctl.set_rotor_efficiency(monitor.efficiency_estimate)
         meas = plant.measured_array()
         ctl.update_array(meas, refs[k], DT)
         for rotor, kind in monitor.update(t, ctl.mem[M_DHAT_RAW:M_DHAT_RAW + 6], meas[6:10], ctl.x5, ctl.B,
