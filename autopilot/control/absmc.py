@@ -87,6 +87,7 @@ N_MASS, N_JXX, N_JYY, N_JZZ, N_KT, N_KR, N_G, N_K, N_WMIN, N_WMAX, N_LAW = range
 # Scalar memory.
 M_INIT, M_FILT, M_WPREV, M_NHIST, M_REF, M_HASREF, M_OBS = 0, 1, 5, 9, 10, 22, 23
 M_DHAT = M_OBS + OBS_FEEDFORWARD  # the observer's feed-forward [Fx, Fy, Fz (NED), τx, τy, τz (FRD)]
+M_DHAT_RAW = M_OBS + 6  # the observer's first-stage d̂, same order (autopilot.control.observer's memory)
 N_MEM = M_OBS + N_OBS_MEM
 # Plausibility bounds for the state and the reference.
 MAX_POSITION_M = 1.0e4
