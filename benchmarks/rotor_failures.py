@@ -3,7 +3,8 @@
 Singles: every rotor `off` at each of 8 phases of the paper's circle (the fault at 15 s plus
 k/8 of its 10 s period), in the ideal and the realistic profile (128 flights); each must not
 crash, be isolated within 100 ms, stay within 30 cm of the reference and fly the circle to
-<= 2 cm RMS from 5 s after the fault. Doubles: every set of two rotors that the failure-set
+<= 2 cm RMS from 5 s after the fault. The same with a broken propeller (`efficiency 0`, the
+speed still healthy: the propeller monitor's case), isolated within 300 ms. Doubles: every set of two rotors that the failure-set
 analysis (autopilot.control.failure_sets) calls full control, both off at 15 s: no crash, RMS
 <= 5 cm from 5 s after. Each flight is `run_in_process` with a scenario file written here (the
 same file a user would give `octo-sim demo --scenario`), judged from its metrics
@@ -28,7 +29,9 @@ PHASES = 8
 FAULT_AT_S = 15.0
 CIRCLE_PERIOD_S = 10.0
 DURATION_S = 40.0
-TARGETS = {"single": {"latency_s": 0.100, "peak_m": 0.30, "rms_m": 0.02}, "double": {"rms_m": 0.05}}
+TARGETS = {"off": {"latency_s": 0.100, "peak_m": 0.30, "rms_m": 0.02},
+           "efficiency": {"latency_s": 0.300, "peak_m": 0.30, "rms_m": 0.02},  # a broken propeller
+           "double": {"rms_m": 0.05}}
 
 
 def scenario_file(folder: Path, rotors: tuple[int, ...], at_s: float, kind: str = "off",
@@ -68,6 +71,8 @@ def judge(row: dict, targets: dict) -> bool:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--profiles", nargs="+", default=["ideal", "realistic"], help="default: ideal realistic")
+    ap.add_argument("--kinds", nargs="+", default=["off", "efficiency"], choices=["off", "efficiency"],
+                    help="the single-rotor faults to fly (default: off efficiency)")
     ap.add_argument("--no-doubles", action="store_true", help="fly the singles only (default: both)")
     ap.add_argument("--json", type=Path, help="write every flight's row here (default: none)")
     args = ap.parse_args(argv)
@@ -78,23 +83,28 @@ def main(argv: list[str] | None = None) -> int:
         folder = Path(tmp)
         for profile in args.profiles:
             t0 = time.monotonic()
-            singles = []
-            for rotor in range(1, airframe.n_rotors + 1):
-                for k in range(PHASES):
-                    at = FAULT_AT_S + k * CIRCLE_PERIOD_S / PHASES
-                    row = {"set": [rotor], "at_s": at, "profile": profile,
-                           **fly(scenario_file(folder, (rotor,), at), profile)}
-                    row["pass"] = judge(row, TARGETS["single"])
-                    singles.append(row)
-                print(f"  {profile}: rotor {rotor} done ({time.monotonic() - t0:.0f} s)", file=sys.stderr, flush=True)
-            rows += singles
-            passed = sum(r["pass"] for r in singles)
-            worst = {k: max(r[k] if r[k] is not None else float("inf") for r in singles)
-                     for k in ("latency_s", "peak_m", "rms_m")}
-            print(f"{profile} singles: {passed}/{len(singles)} meet the targets; crashes "
-                  f"{sum(r['crashed'] for r in singles)}; worst isolation {worst['latency_s'] * 1e3:.0f} ms, "
-                  f"worst peak {worst['peak_m'] * 100:.2f} cm, worst RMS from +5 s {worst['rms_m'] * 100:.3f} cm")
-            ok &= passed == len(singles)
+            for kind in args.kinds:
+                singles = []
+                for rotor in range(1, airframe.n_rotors + 1):
+                    for k in range(PHASES):
+                        at = FAULT_AT_S + k * CIRCLE_PERIOD_S / PHASES
+                        path = scenario_file(folder, (rotor,), at, kind, 0.0 if kind == "efficiency" else None)
+                        row = {"set": [rotor], "kind": kind, "at_s": at, "profile": profile, **fly(path, profile)}
+                        row["pass"] = judge(row, TARGETS[kind])
+                        singles.append(row)
+                    print(f"  {profile} {kind}: rotor {rotor} done ({time.monotonic() - t0:.0f} s)", file=sys.stderr,
+                          flush=True)
+                rows += singles
+                passed = sum(r["pass"] for r in singles)
+                worst = {k: max(r[k] if r[k] is not None else float("inf") for r in singles)
+                         for k in ("latency_s", "peak_m", "rms_m")}
+                print(f"{profile} singles {kind}: {passed}/{len(singles)} meet the targets; crashes "
+                      f"{sum(r['crashed'] for r in singles)}; worst isolation {worst['latency_s'] * 1e3:.0f} ms, "
+                      f"worst peak {worst['peak_m'] * 100:.2f} cm, worst RMS from +5 s {worst['rms_m'] * 100:.3f} cm")
+                for r in singles:
+                    if not r["pass"]:
+                        print(f"    {r}")
+                ok &= passed == len(singles)
             if args.no_doubles:
                 continue
             doubles = []

@@ -426,6 +426,7 @@ class AbsmcController:
         self.hist = np.zeros((6, LMA_HISTORY))
         self.out = np.zeros(self.layout["size"].start)
         self.out[self.layout["efficiency"]] = self.rotor_efficiency  # the wrapper's, not the kernel's
+        self.last_state: np.ndarray | None = None  # the packed state of the last update_array
 
     def set_rotor_efficiency(self, efficiency: np.ndarray) -> None:
         """Reallocate over the rotors that remain (autopilot.control.reconfiguration, docs/DESIGN.md
@@ -446,6 +447,7 @@ class AbsmcController:
 
     def update_array(self, meas: np.ndarray, ref: np.ndarray, dt: float | None = None) -> int:
         """Fast path: packed state [pos3, vel3, quat4, rates3] and reference; results in `self.out`."""
+        self.last_state = meas  # for the monitors that read the controller's tick (rotor_faults)
         return absmc_step(meas, ref, self.dt if dt is None else dt, self.packed_gains,
                           self.nominal, self.B, self.Bpinv, self.B3pinv, self.lo, self.hi,
                           self.mem, self.gam, self.x5, self.hist, self.out)

@@ -1,21 +1,35 @@
 """Rotor fault detection and the reallocation it implies, as every runner flies it.
 
-`RotorFaultDetection` owns the ESC-telemetry monitor (autopilot.vehicle.rotor_health,
-docs/DESIGN.md §11.2) and, on every change of the failed set, gives the controller the rotor
+`RotorFaultDetection` owns the two detectors of docs/DESIGN.md §11: the ESC-telemetry monitor
+(autopilot.vehicle.rotor_health, §11.2: `off`, `stuck`, `slow`, `mismatch`) and the propeller
+monitor on the disturbance observer's estimate (autopilot.vehicle.propeller_monitor, §11.7:
+`efficiency`, a rotor that spins but does not push). On every change of the failed set, and
+when a broken propeller's estimated efficiency moves, it gives the controller the rotor
 efficiencies that follow (autopilot.control.reconfiguration, §11.4). The runners (the
 simulator link's, the in-process ones) call `after_tick` after each answer, with the motor
-commands just sent and the ESC speeds when fresh ones came; the changes go on to the
-Commander (its messages and reactions) where there is one.
+commands just sent and the ESC speeds when fresh ones came; the changes go on to the Commander
+(its messages and reactions) where there is one.
+
+Where both detectors name a rotor, the ESC's kind wins (it sees the speed; the residual only
+the missing wrench), and a rotor the ESC monitor has failed is never tested by the propeller
+monitor. The propeller monitor runs every PROPELLER_PERIOD_S of simulated time: its input, the
+observer's first stage, is a filter of 8 rad/s, which a 100 Hz sampling follows closely.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from autopilot.control.absmc import AbsmcController
+from autopilot.control.absmc import M_DHAT_RAW, AbsmcController
+from autopilot.control.gains import G_AIRBORNE_ALT, G_OBSERVER
 from autopilot.control.reconfiguration import rotor_efficiency
-from autopilot.vehicle.rotor_health import RotorHealthMonitor
+from autopilot.vehicle.propeller_monitor import EFFICIENCY, PropellerMonitor
+from autopilot.vehicle.rotor_health import HEALTHY, RotorHealthMonitor
 
 Changes = list[tuple[int, str]]
+PROPELLER_PERIOD_S = 0.010
+EFFICIENCY_STEP = 0.05  # a broken propeller's η̂ moved this far from the one allocated: reallocate
 
 
 class RotorFaultDetection:
@@ -24,27 +38,58 @@ class RotorFaultDetection:
     def __init__(self, controller: AbsmcController) -> None:
         self.controller = controller
         self.esc = RotorHealthMonitor(controller.airframe)
-        self.failed: dict[int, str] = {}  # rotor (1-based): fault kind
+        self.propeller = PropellerMonitor(controller.airframe, controller.gains.observer_bw_torque)
+        self.failed: dict[int, str] = {}  # rotor (1-based): fault kind, the merged view
+        self._esc_failed: dict[int, str] = {}
+        self._propeller_t = -math.inf
+        self._allocated = np.ones(controller.airframe.n_rotors)
 
     def after_tick(self, t: float, motors: np.ndarray | None, esc_speeds: np.ndarray | None) -> Changes:
         """The answer just sent at time t (motor commands, None while disarmed) and the ESC
-        speeds (rad/s) that came with t, None when none did; returns the health changes."""
-        return self._apply(self.esc.update(t, motors, esc_speeds))
+        speeds (rad/s) that came with t, None when none did; returns the health changes.
+        The controller's state of this tick (`AbsmcController.last_state`) feeds the propeller monitor."""
+        esc = self.esc.update(t, motors, esc_speeds)
+        for rotor, kind in esc:
+            if kind:
+                self._esc_failed[rotor] = kind
+            else:
+                self._esc_failed.pop(rotor, None)
+        if t < self._propeller_t:
+            self._propeller_t = -math.inf  # a new flight
+        ctl = self.controller
+        propeller_tick = False
+        if t - self._propeller_t >= PROPELLER_PERIOD_S - 1e-9 and ctl.packed_gains[G_OBSERVER] > 0.0 \
+                and ctl.last_state is not None:
+            self._propeller_t = t
+            meas = ctl.last_state
+            propeller_tick = bool(self.propeller.update(
+                t, ctl.mem[M_DHAT_RAW:M_DHAT_RAW + 6], meas[6:10], ctl.x5, ctl.B, tuple(self._esc_failed),
+                -meas[2] > ctl.packed_gains[G_AIRBORNE_ALT])) or EFFICIENCY in self.failed.values()
+        return self._merge() if esc or propeller_tick else []
 
     def hold(self, times: np.ndarray, motors: np.ndarray) -> None:
-        """`after_tick` without ESC speeds for a block of ticks at once (rows of motor commands)."""
+        """`after_tick` without ESC speeds for a block of ticks at once (rows of motor commands);
+        the propeller monitor's next call follows from the next `after_tick`."""
         self.esc.hold(times, motors)
 
     def reset(self) -> Changes:
         """A new flight: forget every failure and give the controller all its rotors back."""
-        return self._apply(self.esc.reset())
+        self.esc.reset()
+        self.propeller.reset()
+        self._esc_failed.clear()
+        self._propeller_t = -math.inf
+        return self._merge()
 
-    def _apply(self, changes: Changes) -> Changes:
-        if changes:
-            for rotor, kind in changes:
-                if kind:
-                    self.failed[rotor] = kind
-                else:
-                    self.failed.pop(rotor, None)
-            self.controller.set_rotor_efficiency(rotor_efficiency(self.controller.airframe.n_rotors, self.failed))
-        return changes
+    def _merge(self) -> Changes:
+        """The merged failed set; its changes, and the reallocation when it or an η̂ moved."""
+        merged = {r: EFFICIENCY for r, kind in enumerate(self.propeller.kinds, start=1) if kind != HEALTHY}
+        merged.update(self._esc_failed)
+        changes: Changes = [(r, k) for r, k in merged.items() if self.failed.get(r) != k]
+        changes += [(r, HEALTHY) for r in self.failed if r not in merged]
+        self.failed = merged
+        estimates = {r: float(self.propeller.efficiency_estimate[r - 1]) for r, k in merged.items() if k == EFFICIENCY}
+        eta = rotor_efficiency(self.controller.airframe.n_rotors, merged, estimates)
+        if changes or np.abs(eta - self._allocated).max() > EFFICIENCY_STEP:
+            self.controller.set_rotor_efficiency(eta)
+            self._allocated = eta
+        return sorted(changes)

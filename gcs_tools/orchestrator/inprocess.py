@@ -3,15 +3,17 @@
 Each control tick k (t_k = k Δt_c): the controller reads the plant's estimate and the
 reference at t_k, and its motor commands are held over the next Δt_c / Δt_p physics steps.
 The MAVLink lockstep link reproduces exactly this sequence, so both give the same flight.
-After each tick the rotor-fault detection (autopilot.vehicle.rotor_faults) sees the motor
-commands and, every tick the simulator link would carry an ESC_STATUS, the plant's rotor speeds
-in its rpm, and reallocates over the healthy rotors as the autopilot does behind the link.
+The rotor-fault detection (autopilot.vehicle.rotor_faults) sees the motor commands and, every
+tick the simulator link would carry an ESC_STATUS, the plant's rotor speeds in its rpm, and
+reallocates over the healthy rotors as the autopilot does behind the link; it is called every
+tick its propeller monitor runs (PROPELLER_PERIOD_S) with the commands since the last call.
 The plant flies the run's scenario (RunConfig.scenario, sitl.scenario_file), and each row
 ends with the plant's truth about its world at t_k (`world_columns`: wind, rotor faults,
 crash), zeros in the calm world, so that every in-process file has one layout.
 """
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -21,7 +23,7 @@ import numpy as np
 
 from autopilot.control.absmc import AbsmcController
 from autopilot.control.references import Trajectory, paper_case, sample_trajectory
-from autopilot.vehicle.rotor_faults import RotorFaultDetection
+from autopilot.vehicle.rotor_faults import PROPELLER_PERIOD_S, RotorFaultDetection
 from octo_core.airframe import Airframe, load_airframe
 from octo_core.cases import PAPER_CASES, default_duration
 from octo_core.rates import CONTROL_RATE_HZ, PHYSICS_RATE_HZ, steps_per_period
@@ -138,6 +140,7 @@ def run_in_process(cfg: RunConfig, progress: Callable[[float, float], None] | No
     n = airframe.n_rotors
     L = ctl.layout
     faults, every = RotorFaultDetection(ctl), esc_every(cfg)
+    detect = math.gcd(every, max(1, int(round(PROPELLER_PERIOD_S * cfg.control_rate_hz))))
 
     # Preallocated logs; Euler angles are derived after the loop.
     t_log = np.empty(n_ticks)
@@ -162,8 +165,8 @@ def run_in_process(cfg: RunConfig, progress: Callable[[float, float], None] | No
         status_log[k] = ctl.update_array(plant.measured_array(), ref_log[k], dt_c)
         out_log[k] = ctl.out
         motors = ctl.out[L["motor"]]
-        if k % every == 0:  # an ESC report: the commands held since the last one, then this tick
-            faults.hold(t_log[k - every + 1:k], out_log[k - every + 1:k, L["motor"]])
+        if k % detect == 0:  # the detection's tick: the commands held since the last one, then this one
+            faults.hold(t_log[k - detect + 1:k], out_log[k - detect + 1:k, L["motor"]])
             faults.after_tick(t, motors, esc_report(plant, k, every))
         plant.step(motors, n_sub)
         if progress is not None and t >= next_report:
