@@ -4,12 +4,13 @@ Singles: every rotor `off` at each of 8 phases of the paper's circle (the fault 
 k/8 of its 10 s period), in the ideal and the realistic profile (128 flights); each must not
 crash, be isolated within 100 ms, stay within 30 cm of the reference and fly the circle to
 <= 2 cm RMS from 5 s after the fault. The same with a broken propeller (`efficiency 0`, the
-speed still healthy: the propeller monitor's case), isolated within 300 ms. Doubles: every set of two rotors that the failure-set
-analysis (autopilot.control.failure_sets) calls full control, both off at 15 s: no crash, RMS
-<= 5 cm from 5 s after. Each flight is `run_in_process` with a scenario file written here (the
-same file a user would give `octo-sim demo --scenario`), judged from its metrics
-(gcs_tools.runs.outcome: rotor_faults, max_excursion_after_fault_m, rms_after_fault_m).
-The figures go in docs/BENCHMARKS.md ("Rotor failures").
+speed still healthy: the propeller monitor's case), isolated within 300 ms. Doubles: every
+set of two rotors that the failure-set analysis (autopilot.control.failure_sets) calls full
+control, both off at 15 s: no crash, RMS <= 5 cm from 5 s after. Each flight is
+`run_in_process` with a scenario file written here (the same file a user would give
+`octo-sim demo --scenario`), judged from its metrics (gcs_tools.runs.outcome: rotor_faults,
+max_excursion_after_fault_m, rms_after_fault_m). The figures go in docs/BENCHMARKS.md
+("Rotor failures").
 """
 from __future__ import annotations
 

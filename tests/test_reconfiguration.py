@@ -6,6 +6,8 @@ and a flight through a rotor loss reallocates as soon as the ESC telemetry isola
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -102,3 +104,18 @@ def test_a_rotor_lost_in_flight_is_isolated_and_the_circle_goes_on() -> None:
     assert m["max_excursion_after_fault_m"] < 0.05  # the issue's bound: 0.30 m
     assert m["rms_after_fault_m"] < 0.005  # the issue's bound: 0.02 m
     assert np.all(result.columns["T3"][result.columns["t"] > 15.1] == 0.0)
+
+
+def test_a_broken_propeller_is_found_by_the_observer_and_reallocated(tmp_path: Path) -> None:
+    """Rotor 3 at efficiency 0 from 15 s (its speed healthy: only the propeller monitor sees it)."""
+    scenario = tmp_path / "broken-propeller-0.toml"
+    scenario.write_text('[scenario]\nname = "broken-propeller-0"\n\n[[rotor_fault]]\nrotor = 3\n'
+                        'type = "efficiency"\nstart_s = 15.0\nefficiency = 0.0\n')
+    result = run_in_process(RunConfig(case="circle", scenario=str(scenario), duration=25.0))
+    m = compute_metrics(result.columns, case="circle", profile="ideal", wall_seconds=result.wall_seconds,
+                        thrust_min_N=AIRFRAME.thrust_min_N, thrust_max_N=AIRFRAME.thrust_max_N)
+    [fault] = m["rotor_faults"]
+    assert fault["rotor"] == 3 and 0.0 < fault["isolation_latency_s"] <= 0.3
+    assert result.columns["eta3"][-1] < 0.2  # taken out: the estimate found (almost) no thrust
+    assert np.all(result.columns["eta1"] == 1.0)
+    assert not m["crashed"] and m["max_excursion_after_fault_m"] < 0.3 and m["rms_after_fault_m"] < 0.02
