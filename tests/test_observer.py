@@ -79,6 +79,18 @@ def test_no_steady_state_error_under_an_unknown_payload(mass_scale: float) -> No
     assert with_observer < 0.2 * without
 
 
+@pytest.mark.parametrize("mass_scale", [0.6, 2.0])
+def test_the_step_settles_without_overshoot_under_an_unknown_payload(mass_scale: float) -> None:
+    """Issue 11: Case 1 within 5 s, overshoot <= 5 %, for mass x0.6 to x2.0. The light end needs
+    the collective floor to follow the observed weight (docs/DESIGN.md §11.3), or z overshoots 12 %."""
+    r = run_in_process(RunConfig(case="step", mass_scale=mass_scale))
+    m = compute_metrics(r.columns, case="step", profile="ideal", wall_seconds=r.wall_seconds,
+                        thrust_min_N=r.airframe.thrust_min_N, thrust_max_N=r.airframe.thrust_max_N)
+    for channel in ("x", "y", "z", "yaw"):
+        assert m[f"{channel}_settling_time_s"] is not None and m[f"{channel}_settling_time_s"] <= 5.0, channel
+        assert m[f"{channel}_overshoot_pct"] <= 5.0, channel
+
+
 def hold_under_push(push_N: np.ndarray, observer: bool, seconds: float = 25.0) -> tuple[np.ndarray, np.ndarray]:
     """Take off and hold 2 m above the start while a constant force pushes the airborne plant;
     returns the final position error and the observer's force estimate."""

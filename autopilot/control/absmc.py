@@ -258,7 +258,9 @@ def absmc_step(meas: np.ndarray, ref_in: np.ndarray, dt: float, gains: np.ndarra
     az = _channel(CH_Z, ez, dez, ref[8], gains, gam, sl)
     tilt_c = max(cph * cth, 0.5)
     thrust = (m * (g - az) - kt * meas[5] + dfz) / tilt_c
-    t_floor = gains[G_THRUST_FLOOR] * m * g
+    # The floor is a share of the weight the observer sees (m g + d̂_z, §11.3): a share of the
+    # nominal one would keep a lighter vehicle from braking (mass ×0.6: 0.83 of its weight).
+    t_floor = gains[G_THRUST_FLOOR] * max(m * g + dfz, 0.25 * m * g)
     t_ceil = gains[G_THRUST_HEADROOM] * hi.sum()
     if thrust < t_floor:
         thrust = t_floor
