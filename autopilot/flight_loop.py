@@ -28,6 +28,7 @@ import numpy as np
 
 from autopilot.control.absmc import STATUS_BAD_STATE, AbsmcController
 from autopilot.control.references import HoldReference, Trajectory, sample_trajectory
+from autopilot.vehicle.rotor_faults import warm_up_detection
 from octo_core.airframe import Airframe
 from octo_core.loop_stats import LoopStats, RowBuffer
 from octo_core.state import VehicleState
@@ -47,11 +48,13 @@ def hover_command(airframe: Airframe) -> np.ndarray:
 
 
 def warm_up(controller: AbsmcController) -> None:
-    """Run the controller once on a resting state and forget it: loads the compiled kernel now,
-    so that the first state of a flight is answered at once, not after the JIT has loaded it."""
+    """Run the controller once on a resting state and forget it, and the rotor-fault detectors
+    on throwaway data: loads the compiled kernels now, so that the first state of a flight (and
+    its first ESC report) is answered at once, not after the JIT has loaded them."""
     rest = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
     controller.update_array(rest, HoldReference().at(0.0).as_array(), controller.dt)
     controller.reset()
+    warm_up_detection(controller)
 
 
 class FlightRecorder:

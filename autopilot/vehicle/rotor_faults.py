@@ -93,3 +93,16 @@ class RotorFaultDetection:
             self.controller.set_rotor_efficiency(eta)
             self._allocated = eta
         return sorted(changes)
+
+
+def warm_up_detection(controller: AbsmcController) -> None:
+    """Run both detectors' compiled kernels once on throwaway monitors (a hovering report, an
+    airborne fit), so that a flight's first ESC report is not where the JIT loads them."""
+    airframe = controller.airframe
+    u = np.full(airframe.n_rotors, 0.5)
+    speeds = airframe.speed_from_motor_command(u)
+    esc = RotorHealthMonitor(airframe)
+    for k in range(3):
+        esc.update(0.02 * k, u, speeds)
+    PropellerMonitor(airframe, controller.gains.observer_bw_torque).update(
+        0.0, np.zeros(6), np.array([1.0, 0.0, 0.0, 0.0]), np.full(airframe.n_rotors, 1.0), controller.B)

@@ -23,7 +23,7 @@ import numpy as np
 
 from autopilot.control.absmc import AbsmcController
 from autopilot.control.references import Trajectory, paper_case, sample_trajectory
-from autopilot.vehicle.rotor_faults import PROPELLER_PERIOD_S, RotorFaultDetection
+from autopilot.vehicle.rotor_faults import PROPELLER_PERIOD_S, RotorFaultDetection, warm_up_detection
 from octo_core.airframe import Airframe, load_airframe
 from octo_core.cases import PAPER_CASES, default_duration
 from octo_core.rates import CONTROL_RATE_HZ, PHYSICS_RATE_HZ, steps_per_period
@@ -84,6 +84,7 @@ def _warm_up(airframe: Airframe, cfg: RunConfig) -> None:
     ctl = AbsmcController(airframe, gains=cfg.gains, rate_hz=cfg.control_rate_hz)
     ctl.update_array(plant.measured_array(), np.zeros(12))
     plant.step(ctl.out[ctl.layout["motor"]], 1)
+    warm_up_detection(ctl)
 
 
 def flight_airframe(cfg: RunConfig) -> Airframe:
