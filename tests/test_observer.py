@@ -153,14 +153,21 @@ def test_the_paper_preset_flies_without_it() -> None:
 
 def test_the_cli_flags_reach_the_controller(tmp_path) -> None:
     from autopilot.main import build_parser as autopilot_parser
-    from gcs_tools.orchestrator.sim_cli import build_parser, demo, make_config
-    from octo_core.cli import CliError
+    from gcs_tools.orchestrator.over_link import link_commands
+    from gcs_tools.orchestrator.sim_cli import build_parser, make_config
+    from gcs_tools.orchestrator.stack import LockstepPlacement, StackConfig, autopilot_spec
+    from octo_core.ports import StackPorts
 
     args = build_parser().parse_args(["demo", "step", "--in-process", "--no-observer"])
     assert make_config(args).observer is False
     assert make_config(build_parser().parse_args(["demo", "step", "--in-process"])).observer is None
-    over_link = build_parser().parse_args(["demo", "step", "--no-observer", "--out", str(tmp_path)])
-    with pytest.raises(CliError, match="--in-process"):
-        demo(over_link)
     assert autopilot_parser().parse_args(["--no-observer"]).observer is False
     assert autopilot_parser().parse_args([]).observer is None
+    # Over the link and through the stack the flag reaches octo-autopilot's command line.
+    cfg = make_config(build_parser().parse_args(["demo", "step", "--no-observer"]))
+    _, autopilot = link_commands(cfg, 4560, tmp_path, False, LockstepPlacement(None, None, 0.0))
+    assert "--no-observer" in autopilot.argv()
+    _, default = link_commands(replace(cfg, observer=None), 4560, tmp_path, False, LockstepPlacement(None, None, 0.0))
+    assert "--no-observer" not in default.argv()
+    stack = StackConfig(ports=StackPorts.free(), instance=0, observer=False)
+    assert "--no-observer" in autopilot_spec(stack).argv

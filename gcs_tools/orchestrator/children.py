@@ -95,6 +95,7 @@ class AutopilotCommand:
     gains: str = "default"
     adapt: bool = True
     epsilon: float | None = None
+    observer: bool | None = None  # the disturbance observer; None: the gain preset's
     airframe: str | None = None
     realtime: bool = False
     speed: float | None = None  # with realtime: the simulator's speed factor
@@ -108,8 +109,9 @@ class AutopilotCommand:
                 *(arg for endpoint in self.gcs for arg in ("--gcs", endpoint)),
                 *_option("--demo", self.demo), *_option("--duration", self.duration_s),
                 *_option("--rate", self.rate_hz), "--gains", self.gains, *_flag("--no-adapt", not self.adapt),
-                *_option("--epsilon", self.epsilon), *_option("--airframe", self.airframe),
-                *_flag("--realtime", self.realtime), *_option("--speed", self.speed), *_option("--log", self.log),
+                *_option("--epsilon", self.epsilon), *_flag("--no-observer", self.observer is False),
+                *_option("--airframe", self.airframe), *_flag("--realtime", self.realtime),
+                *_option("--speed", self.speed), *_option("--log", self.log),
                 *_option("--connect-timeout", self.connect_timeout_s), *_option("--cpu", self.cpu),
                 *(_option("--spin-us", self.spin_us) if self.spin_us > 0 else [])]
 

@@ -84,8 +84,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="output directory (default: runs/<YYYYmmdd-HHMMSS>-<case, or the mission file's name>/)")
     _add_plant_and_controller_options(demo)
     demo.add_argument("--no-observer", dest="observer", action="store_const", const=False, default=None,
-                      help="with --in-process: no disturbance observer feed-forward, the controller as "
-                           "before it (default: the gain preset's: on, off in the paper preset)")
+                      help="no disturbance observer feed-forward, the controller as before it (in-process, "
+                           "over the link and through the stack; default: the gain preset's: on, off in the "
+                           "paper preset)")
     demo.add_argument("--duration", metavar="S", type=_positive_float, default=None,
                       help=f"simulated seconds (default: {DURATIONS_TEXT}; a mission file: until it has landed)")
     demo.add_argument("--plant-rate", metavar="HZ", type=_positive_float, default=PHYSICS_RATE_HZ,
@@ -331,8 +332,6 @@ def demo(args: argparse.Namespace) -> int:
         raise CliError(f"bad option: {exc}") from None
     if args.in_process and args.realtime:
         raise CliError("--realtime needs the processes: drop --in-process")
-    if args.observer is not None and not args.in_process:
-        raise CliError("--no-observer is an in-process option: add --in-process")
     if args.in_process and args.sim_link_only:
         raise CliError("--in-process and --sim-link-only exclude each other")
     scenario = check_scenario(args.scenario, args.airframe)

@@ -83,6 +83,7 @@ class StackConfig:
     gains: str = "default"
     adapt: bool = True
     epsilon: float | None = None
+    observer: bool | None = None  # the disturbance observer; None: the gain preset's
     realtime: bool = False
     speed: float = 1.0  # simulated s per wall s (math.inf: lockstep as fast as it goes)
     bridge: bool = True
@@ -120,7 +121,8 @@ def endpoints(cfg: StackConfig) -> list[EndpointConfig]:
 def autopilot_spec(cfg: StackConfig) -> ChildSpec:
     command = AutopilotCommand(
         sim=f"tcp:127.0.0.1:{cfg.ports.sim}", instance=cfg.instance, gcs=[str(e) for e in endpoints(cfg)],
-        gains=cfg.gains, adapt=cfg.adapt, epsilon=cfg.epsilon, airframe=cfg.airframe, realtime=cfg.realtime,
+        gains=cfg.gains, adapt=cfg.adapt, epsilon=cfg.epsilon, observer=cfg.observer, airframe=cfg.airframe,
+        realtime=cfg.realtime,
         speed=cfg.speed if cfg.realtime else None, log=cfg.autopilot_log, connect_timeout_s=30.0,
         cpu=cfg.cpu if not cfg.realtime else None)
     return ChildSpec(AUTOPILOT, command.argv())
