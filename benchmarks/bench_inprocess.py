@@ -7,6 +7,8 @@
    turbulence, the drag model; docs/DESIGN.md §10). Target: >= 150x.
 2. One ABSMC step, `AbsmcController.update(state, ref)`: median and p99 over `--calls`
    calls after a warm-up, states and references along the circle. Target: <= 50 us median.
+   Then the same step with the rotor-fault detection after it, as the link runner runs it
+   (autopilot.vehicle.rotor_faults, an ESC report every 10th tick). Target: <= 30 us median.
 3. The same circle over the simulator link in lockstep (`octo-sitl` + `octo-autopilot` as two
    processes, plant 1 kHz, control 500 Hz), `--link-runs` times, placed as `octo-sim demo`
    places them (`gcs_tools.orchestrator.stack.lockstep_placement`: a core each, polling for the peer's
@@ -32,6 +34,7 @@ import numpy as np
 
 from autopilot.control.absmc import AbsmcController
 from autopilot.control.references import CircleReference
+from autopilot.vehicle.rotor_faults import RotorFaultDetection
 from gcs_tools.orchestrator.inprocess import RunConfig, run_in_process
 from octo_core.airframe import load_airframe
 from octo_core.state import VehicleState
@@ -40,6 +43,7 @@ TARGET_RTF = 50.0
 TARGET_HARSH_RTF = 150.0
 HARSH_SCENARIO = "windy-moderate"
 TARGET_STEP_US = 50.0
+TARGET_STEP_FDI_US = 30.0  # issue 11: the step with observer and fault detection
 TARGET_LINK_RTF = 10.0
 
 
@@ -116,6 +120,32 @@ def bench_controller_step(calls: int, warmup: int, rate_hz: float = 500.0) -> di
             "target_over_median": TARGET_STEP_US / median}
 
 
+def bench_step_with_detection(calls: int, warmup: int, rate_hz: float = 500.0) -> dict[str, Any]:
+    """Per-tick time of the ABSMC step (observer on) plus the rotor-fault detection as the link
+    runner runs it (autopilot.vehicle.rotor_faults: the ESC monitor every tick with a report
+    every 10th, the propeller monitor every 10 ms), in microseconds."""
+    airframe = load_airframe()
+    ctl = AbsmcController(airframe, rate_hz=rate_hz)
+    faults = RotorFaultDetection(ctl)
+    states, refs = circle_inputs(warmup + calls, rate_hz)
+    motor = ctl.layout["motor"]
+    speeds = [None] * (warmup + calls)
+    times = np.empty(calls)
+    clock = time.perf_counter_ns
+    for k in range(warmup + calls):
+        t0 = clock()
+        ctl.update(states[k], refs[k])
+        u = ctl.out[motor]
+        faults.after_tick(k / rate_hz, u, speeds[k - 1] if k % 10 == 0 and k else None)
+        if k >= warmup:
+            times[k - warmup] = clock() - t0
+        speeds[k] = airframe.speed_from_motor_command(u)  # what the ESCs report (outside the timing)
+    us = times / 1e3
+    median = float(np.median(us))
+    return {"calls": calls, "median_us": median, "p99_us": float(np.percentile(us, 99)),
+            "mean_us": float(np.mean(us)), "target_median_us": TARGET_STEP_FDI_US}
+
+
 def circle_table(inproc: dict[str, Any]) -> list[str]:
     """One in-process series of flights as table lines."""
     world = f"scenario {inproc['scenario']}" if inproc["scenario"] else "calm"
@@ -128,7 +158,8 @@ def circle_table(inproc: dict[str, Any]) -> list[str]:
     return lines
 
 
-def table(inproc: dict[str, Any], harsh: dict[str, Any], step: dict[str, Any], link: dict[str, Any] | None) -> str:
+def table(inproc: dict[str, Any], harsh: dict[str, Any], step: dict[str, Any], fdi: dict[str, Any],
+          link: dict[str, Any] | None) -> str:
     """The figures as a small plain-text table."""
     lines = [*circle_table(inproc), "", *circle_table(harsh)]
     lines += [
@@ -137,6 +168,10 @@ def table(inproc: dict[str, Any], harsh: dict[str, Any], step: dict[str, Any], l
         f"ABSMC step, AbsmcController.update, {step['calls']} calls after {step['warmup_calls']} warm-up",
         f"median {step['median_us']:.1f} us, p99 {step['p99_us']:.1f} us, mean {step['mean_us']:.1f} us; "
         f"target <= {TARGET_STEP_US:g} us median: {step['target_over_median']:.2f} x faster than the target",
+        "",
+        "ABSMC step plus rotor-fault detection (ESC monitor, propeller monitor), per tick",
+        f"median {fdi['median_us']:.1f} us, p99 {fdi['p99_us']:.1f} us, mean {fdi['mean_us']:.1f} us; "
+        f"target <= {TARGET_STEP_FDI_US:g} us median: {TARGET_STEP_FDI_US / fdi['median_us']:.2f} x faster",
     ]
     if link is not None:
         p = link["placement"]
@@ -166,13 +201,15 @@ def main(argv: list[str] | None = None) -> int:
     inproc = bench_inprocess(args.runs)
     harsh = bench_inprocess(args.runs, HARSH_SCENARIO, TARGET_HARSH_RTF)
     step = bench_controller_step(args.calls, args.warmup)
+    fdi = bench_step_with_detection(args.calls, args.warmup)
     link = bench_link(args.link_runs) if args.link_runs > 0 else None
-    print(table(inproc, harsh, step, link))
+    print(table(inproc, harsh, step, fdi, link))
     if args.json is not None:
         machine = {"python": sys.version.split()[0], "platform": platform.platform(),
                    "processor": platform.processor() or platform.machine(), "numpy": np.__version__}
         args.json.write_text(json.dumps({"inprocess_circle": inproc, "inprocess_circle_harsh": harsh,
-                                         "controller_step": step, "link_circle": link,
+                                         "controller_step": step, "step_with_detection": fdi,
+                                         "link_circle": link,
                                          "machine": machine}, indent=2) + "\n")
     return 0
 
