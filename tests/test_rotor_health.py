@@ -5,6 +5,7 @@ import csv
 import math
 import re
 import socket
+import time
 
 import numpy as np
 import pytest
@@ -254,13 +255,23 @@ def test_rotor_3_off_in_flight_reaches_the_ground_station(tmp_path) -> None:
             v.wait_for(lambda m: m is not None and m.get_type() == "ESC_INFO" and m.index == 0
                        and m.failure_flags == [0, 0, ESC_FAILURE_GENERIC, 0], 10.0, "ESC_INFO: rotor 3 failed")
             told = [(sev, text) for _, sev, text in v.state.statustext if text.startswith("Motor")]
+            flown_on = time.monotonic() + 3.0  # the autopilot reallocated: the hover goes on
+            v.wait_for(lambda _m: time.monotonic() > flown_on, 10.0, "3 s more of flight")
     finally:
         st.stop()
     assert told == [(mavlink.MAV_SEVERITY_CRITICAL, "Motor 3 failure: off")]  # once, the right rotor and kind
     detected = re.findall(r"t=(\d+\.\d+) s: motor (\d) failure: (\w+)", st.text("autopilot.err"))
     assert [(r, k) for _, r, k in detected] == [("3", "off")]
     with st.plant_log.open() as fh:
-        onset = next(float(r["t"]) for r in csv.DictReader(fh) if float(r["fault3"]) != 0.0)
+        rows = list(csv.DictReader(fh))
+    onset = next(float(r["t"]) for r in rows if float(r["fault3"]) != 0.0)
     latency = float(detected[0][0]) - onset
     print(f"detection latency after the plant's onset: {latency * 1e3:.0f} ms")
     assert 0.0 < latency <= LATENCY_LIMIT_S
+    # Through the stack, as in-process (docs/DESIGN.md §11.4): the takeoff to 2 m goes on where it
+    # was, within cm of its vertical (the fault came during the climb, above 1.5 m).
+    after = np.array([[float(r[c]) for c in ("x", "y", "z")] for r in rows if float(r["t"]) >= onset])
+    assert len(after) > 1000 and not any(float(r["crashed"]) for r in rows)
+    drift = np.max(np.linalg.norm(after[:, :2] - after[0, :2], axis=1))
+    print(f"horizontal drift after the fault: {drift * 100:.1f} cm; height at the end {-after[-1, 2]:.3f} m")
+    assert drift < 0.10 and abs(-after[-1, 2] - 2.0) < 0.05
