@@ -9,7 +9,8 @@ Per set it prints the reaction seen, whether the mission completed, the touchdow
 of the touchdown from home and from the point of failure, and whether the plant called it a
 crash. Targets (issue 11): the quadruples {1,3,5,7} and {2,4,6,8} land at home by RTL with
 touchdown <= 1 m/s; a full-control double flies the mission on; a lost set descends under
-control, touchdown <= 3 m/s where physics allows. The figures go in docs/BENCHMARKS.md
+control, touchdown <= 3 m/s where physics allows. The hover-only doubles (yaw given up) are
+flown too: their reaction is the RTL. The figures go in docs/BENCHMARKS.md
 ("Rotor failures").
 """
 from __future__ import annotations
@@ -23,7 +24,7 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.control.failure_sets import LOST, failure_table
+from autopilot.control.failure_sets import HOVER, LOST, failure_table
 from gcs_tools.mission_files import write_wpl
 from gcs_tools.missions import MissionItemInt
 from gcs_tools.orchestrator.inprocess import MISSION, RunConfig
@@ -80,15 +81,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--profiles", nargs="+", default=["ideal", "realistic"], help="default: ideal realistic")
     args = ap.parse_args(argv)
     airframe = load_airframe()
-    lost = [r.failed for r in failure_table(airframe, 2) if r.failure_class == LOST and r.failed]
+    classes = {r.failed: r.failure_class for r in failure_table(airframe, 2)}
+    hover = [f for f, c in classes.items() if c == HOVER]
+    lost = [f for f, c in classes.items() if c == LOST and f]
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         print("| profile | failed set | class | completed | touchdown m/s | from home m | from fault m | crash |")
         print("| --- | --- | --- | --- | --- | --- | --- | --- |")
         for profile in args.profiles:
-            for rotors in [*NAMED, *lost]:
+            for rotors in [*NAMED, *hover, *lost]:
                 row = fly(folder, rotors, profile)
-                klass = "lost" if rotors in lost else "full"
+                klass = classes[rotors]
                 td = "-" if row["touchdown_m_s"] is None else f"{row['touchdown_m_s']:.2f}"
                 print(f"| {profile} | {{{','.join(map(str, rotors))}}} | {klass} | {row['completed']} | {td} | "
                       f"{row['from_home_m']:.2f} | {row['from_fault_m']:.2f} | {row['crashed']} |", flush=True)
