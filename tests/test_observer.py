@@ -122,6 +122,20 @@ def test_no_steady_state_error_under_a_constant_push() -> None:
     assert np.all(estimate_off == 0.0)
 
 
+def test_the_mass_estimate_finds_an_unknown_payload() -> None:
+    """Hovering with mass x1.5 unknown to the controller, the observer's vertical estimate reads as m x1.5."""
+    airframe = load_airframe()
+    for observer, expected in ((True, 1.5 * airframe.mass_kg), (False, airframe.mass_kg)):
+        plant = Plant(airframe, mass_scale=1.5)
+        ctl = AbsmcController(airframe, observer=observer)
+        ref = np.zeros(12)
+        ref[2] = -2.0
+        for _ in range(int(10.0 / ctl.dt)):
+            ctl.update_array(plant.measured_array(), ref, ctl.dt)
+            plant.step(ctl.out[ctl.layout["motor"]], 2)
+        assert ctl.mass_estimate_kg == pytest.approx(expected, rel=0.01)
+
+
 def test_off_the_kernel_never_reads_the_observer() -> None:
     """observer=False: no estimate, and the bandwidths change nothing (the feed-forward is the
     exact zero, so the law is the one before the observer; the flights are compared with the

@@ -447,6 +447,13 @@ class AbsmcController:
         """The observer's d̂: [Fx, Fy, Fz] in N (NED), [τx, τy, τz] in N m (FRD); zeros when it is off."""
         return self.mem[M_DHAT:M_DHAT + 6].copy()
 
+    @property
+    def mass_estimate_kg(self) -> float:
+        """The mass the observer sees, m + d̂_z / g (docs/DESIGN.md §11.3): in steady flight the
+        vertical disturbance of a mass error is (m_true − m) g (eq. 10), so a payload shows here;
+        a vertical gust or lift loss does too. The nominal mass when the observer is off."""
+        return float(self.nominal[N_MASS] + self.mem[M_DHAT + 2] / self.nominal[N_G])
+
     def update_array(self, meas: np.ndarray, ref: np.ndarray, dt: float | None = None) -> int:
         """Fast path: packed state [pos3, vel3, quat4, rates3] and reference; results in `self.out`."""
         self.last_state = meas  # for the monitors that read the controller's tick (rotor_faults)

@@ -12,7 +12,8 @@ Rotor failures (docs/DESIGN.md §11.2): SYS_STATUS clears the motor-output healt
 rotor is failed; ESC_INFO (1 Hz, the spec's recommendation) carries per ESC the failure flags
 of the Commander's `failed_rotors` (octo_core.failure_report maps the kinds) and whether its
 telemetry is fresh; ESC_STATUS (10 Hz, with SERVO_OUTPUT_RAW's commands) the reported speeds in
-rpm; NAMED_VALUE_FLOAT FAIL_ACT the failure reaction in force.
+rpm; NAMED_VALUE_FLOAT FAIL_ACT the failure reaction in force, MASS_EST the mass the
+disturbance observer sees (kg).
 """
 from __future__ import annotations
 
@@ -252,6 +253,7 @@ class Telemetry:
         values = dict(self.loop_stats()) if self.loop_stats is not None else {}
         if snap is not None:
             values["CTL_STAT"] = float(snap.status)
+        values["MASS_EST"] = self.commander.controller.mass_estimate_kg
         values[FAIL_ACT_NAME] = float(reaction_code(self.commander.failure_reaction))
         return [mavlink.MAVLink_named_value_float_message(ms, name.encode(), float(v)) for name, v in values.items()]
 
