@@ -54,18 +54,27 @@ class RotorFaultDetection:
                 self._esc_failed[rotor] = kind
             else:
                 self._esc_failed.pop(rotor, None)
+        return self._merge() if self._propeller_due(t) or esc else []
+
+    def propeller_tick(self, t: float) -> Changes:
+        """The propeller monitor alone at time t, for a caller that gives the ESC monitor its
+        commands later as a block (`hold`, then `after_tick` at the next ESC report)."""
+        return self._merge() if self._propeller_due(t) else []
+
+    def _propeller_due(self, t: float) -> bool:
+        """Run the propeller monitor if PROPELLER_PERIOD_S has passed; True when the merged view
+        must be redone (a change, or a flagged rotor whose η̂ may have moved)."""
         if t < self._propeller_t:
             self._propeller_t = -math.inf  # a new flight
         ctl = self.controller
-        propeller_tick = False
-        if t - self._propeller_t >= PROPELLER_PERIOD_S - 1e-9 and ctl.packed_gains[G_OBSERVER] > 0.0 \
-                and ctl.last_state is not None:
-            self._propeller_t = t
-            meas = ctl.last_state
-            propeller_tick = bool(self.propeller.update(
-                t, ctl.mem[M_DHAT_RAW:M_DHAT_RAW + 6], meas[6:10], ctl.x5, ctl.B, tuple(self._esc_failed),
-                -meas[2] > ctl.packed_gains[G_AIRBORNE_ALT])) or EFFICIENCY in self.failed.values()
-        return self._merge() if esc or propeller_tick else []
+        if t - self._propeller_t < PROPELLER_PERIOD_S - 1e-9 or ctl.packed_gains[G_OBSERVER] <= 0.0 \
+                or ctl.last_state is None:
+            return False
+        self._propeller_t = t
+        meas = ctl.last_state
+        changed = self.propeller.update(t, ctl.mem[M_DHAT_RAW:M_DHAT_RAW + 6], meas[6:10], ctl.x5, ctl.B,
+                                        tuple(self._esc_failed), -meas[2] > ctl.packed_gains[G_AIRBORNE_ALT])
+        return bool(changed) or EFFICIENCY in self.failed.values()
 
     def hold(self, times: np.ndarray, motors: np.ndarray) -> None:
         """`after_tick` without ESC speeds for a block of ticks at once (rows of motor commands);

@@ -5,8 +5,9 @@ reference at t_k, and its motor commands are held over the next Δt_c / Δt_p ph
 The MAVLink lockstep link reproduces exactly this sequence, so both give the same flight.
 The rotor-fault detection (autopilot.vehicle.rotor_faults) sees the motor commands and, every
 tick the simulator link would carry an ESC_STATUS, the plant's rotor speeds in its rpm, and
-reallocates over the healthy rotors as the autopilot does behind the link; it is called every
-tick its propeller monitor runs (PROPELLER_PERIOD_S) with the commands since the last call.
+reallocates over the healthy rotors as the autopilot does behind the link: at each ESC report
+with the commands held since the last one, and between two reports on the propeller
+monitor's ticks (PROPELLER_PERIOD_S).
 The plant flies the run's scenario (RunConfig.scenario, sitl.scenario_file), and each row
 ends with the plant's truth about its world at t_k (`world_columns`: wind, rotor faults,
 crash), zeros in the calm world, so that every in-process file has one layout.
@@ -166,9 +167,11 @@ def run_in_process(cfg: RunConfig, progress: Callable[[float, float], None] | No
         status_log[k] = ctl.update_array(plant.measured_array(), ref_log[k], dt_c)
         out_log[k] = ctl.out
         motors = ctl.out[L["motor"]]
-        if k % detect == 0:  # the detection's tick: the commands held since the last one, then this one
-            faults.hold(t_log[k - detect + 1:k], out_log[k - detect + 1:k, L["motor"]])
+        if k % every == 0:  # an ESC report: the commands held since the last one, then this tick
+            faults.hold(t_log[k - every + 1:k], out_log[k - every + 1:k, L["motor"]])
             faults.after_tick(t, motors, esc_report(plant, k, every))
+        elif k % detect == 0:  # the propeller monitor's tick between two reports
+            faults.propeller_tick(t)
         plant.step(motors, n_sub)
         if progress is not None and t >= next_report:
             progress(t, duration)
