@@ -189,6 +189,12 @@ def rad_s_from_rpm(rpm: Sequence[int]) -> np.ndarray:
     return np.abs(np.asarray(rpm, dtype=float)) * RAD_S_PER_RPM
 
 
+def esc_quantized(omega: np.ndarray) -> np.ndarray:
+    """The rotor speeds (rad/s) as they come back from an ESC_STATUS: rad_s_from_rpm(rpm_from_rad_s(ω)),
+    vectorised (np.rint rounds half to even as round() does, so the two agree exactly)."""
+    return np.abs(np.rint(np.asarray(omega, dtype=float) / RAD_S_PER_RPM)) * RAD_S_PER_RPM
+
+
 def time_usec_from_seconds(t: float) -> int:
     """Simulated time (s) as an integer MAVLink time_usec."""
     return int(round(t * 1e6))

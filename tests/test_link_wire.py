@@ -18,6 +18,7 @@ from octo_core.sim_link_messages import (
     MSG_ID_ESC_STATUS,
     MAVLink_esc_status_message,
     encode,
+    esc_quantized,
     new_codec,
     rad_s_from_rpm,
     rpm_from_rad_s,
@@ -200,6 +201,16 @@ def test_ground_contact_and_rotor_speeds_ride_along():
     st = dec.handle(m).state
     assert st.landed is True
     np.testing.assert_allclose(st.rotor_speeds, rad_s_from_rpm(rpm_from_rad_s(w)))
+
+
+def test_the_in_process_esc_quantisation_is_the_wire_s_exactly():
+    """esc_quantized (the in-process runners' ESC reports) equals rpm and back, halves included."""
+    rng = np.random.default_rng(3)
+    rpm_step = rad_s_from_rpm([1])[0]
+    for _ in range(200):
+        w = rng.uniform(0.0, 600.0, 8)
+        w[:4] = (np.round(w[:4] / rpm_step) + 0.5) * rpm_step  # on the halves, where rounding rules differ
+        np.testing.assert_array_equal(esc_quantized(w), rad_s_from_rpm(rpm_from_rad_s(w)))
 
 
 def test_actuator_controls_encoding():

@@ -28,7 +28,7 @@ from autopilot.vehicle.rotor_faults import PROPELLER_PERIOD_S, RotorFaultDetecti
 from octo_core.airframe import Airframe, load_airframe
 from octo_core.cases import PAPER_CASES, default_duration
 from octo_core.rates import CONTROL_RATE_HZ, PHYSICS_RATE_HZ, steps_per_period
-from octo_core.sim_link_messages import rad_s_from_rpm, rpm_from_rad_s
+from octo_core.sim_link_messages import esc_quantized
 from octo_core.timeseries import flight_columns, world_columns
 from sitl.plant import Plant
 from sitl.scenario_file import load_scenario
@@ -116,7 +116,7 @@ def esc_report(plant: Plant, k: int, every: int) -> np.ndarray | None:
     """The rotor speeds (rad/s) an ESC_STATUS would carry at tick k, in its whole rpm; None between reports."""
     if k % every:
         return None
-    return rad_s_from_rpm(rpm_from_rad_s(plant.rotor_speeds))
+    return esc_quantized(plant.rotor_speeds)
 
 
 def with_world(columns: dict[str, np.ndarray], world: np.ndarray, n_rotors: int) -> dict[str, np.ndarray]:
