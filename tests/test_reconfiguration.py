@@ -119,3 +119,13 @@ def test_a_broken_propeller_is_found_by_the_observer_and_reallocated(tmp_path: P
     assert result.columns["eta3"][-1] < 0.2  # taken out: the estimate found (almost) no thrust
     assert np.all(result.columns["eta1"] == 1.0)
     assert not m["crashed"] and m["max_excursion_after_fault_m"] < 0.3 and m["rms_after_fault_m"] < 0.02
+
+
+def test_ten_minutes_of_moderate_turbulence_with_realistic_noise_raise_no_alarm() -> None:
+    """Issue 11: no false alarm from either detector in 10 minutes of the shipped moderate turbulence,
+    realistic profile (noise, motor lag, the lower rotors' loss), through the runners' detection."""
+    result = run_in_process(RunConfig(case="circle", profile="realistic", scenario="moderate-turbulence",
+                                      duration=600.0))
+    assert result.columns["t"][-1] == pytest.approx(600.0)
+    for i in range(1, N + 1):
+        assert np.all(result.columns[f"eta{i}"] == 1.0), f"rotor {i} flagged"
