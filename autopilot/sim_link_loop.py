@@ -131,7 +131,7 @@ class LinkRunner:
                 self.log(f"connected to {link.describe()}")
             self._generation = link.generation
             self.decoder.reset_time()
-            self._rotors_changed(time.monotonic(), self.rotor_faults.reset())
+            self._rotors_changed(None, self.rotor_faults.reset())
             self._last_answer = None
             self._streams_trimmed = False
             self.loop.stats.restart_period()
@@ -160,10 +160,12 @@ class LinkRunner:
         self._rotors_changed(t, self.rotor_faults.after_tick(t, motors if self.loop.armed else None,
                                                              speeds if fresh else None))
 
-    def _rotors_changed(self, t: float, changes: list[tuple[int, str]]) -> None:
-        """Health changes (already reallocated over) to the log and to the Commander."""
+    def _rotors_changed(self, t: float | None, changes: list[tuple[int, str]]) -> None:
+        """Health changes (already reallocated over) to the log and to the Commander; t the simulated
+        time, None for what a (re)connection forgot."""
+        when = "on reconnecting" if t is None else f"t={t:.3f} s"
         for rotor, kind in changes:
-            self.log(f"t={t:.3f} s: motor {rotor} " + (f"failure: {kind}" if kind else "healthy again"))
+            self.log(f"{when}: motor {rotor} " + (f"failure: {kind}" if kind else "healthy again"))
         if changes and self.loop.commander is not None:
             self.loop.commander.rotor_health_changed(changes)
 

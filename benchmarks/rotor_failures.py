@@ -69,6 +69,20 @@ def judge(row: dict, targets: dict) -> bool:
     return all(row[k] is not None and row[k] <= bound for k, bound in targets.items())
 
 
+def summarise(label: str, flights: list[dict]) -> bool:
+    """One summary line of a series of flights (and each flight that misses a target); True when all met them."""
+    passed = sum(r["pass"] for r in flights)
+    worst = {k: max(r[k] if r[k] is not None else float("inf") for r in flights)
+             for k in ("latency_s", "peak_m", "rms_m")}
+    print(f"{label}: {passed}/{len(flights)} meet the targets; crashes {sum(r['crashed'] for r in flights)}; "
+          f"worst isolation {worst['latency_s'] * 1e3:.0f} ms, worst peak {worst['peak_m'] * 100:.2f} cm, "
+          f"worst RMS from +5 s {worst['rms_m'] * 100:.3f} cm")
+    for r in flights:
+        if not r["pass"]:
+            print(f"    {r}")
+    return passed == len(flights)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--profiles", nargs="+", default=["ideal", "realistic"], help="default: ideal realistic")
@@ -96,16 +110,7 @@ def main(argv: list[str] | None = None) -> int:
                     print(f"  {profile} {kind}: rotor {rotor} done ({time.monotonic() - t0:.0f} s)", file=sys.stderr,
                           flush=True)
                 rows += singles
-                passed = sum(r["pass"] for r in singles)
-                worst = {k: max(r[k] if r[k] is not None else float("inf") for r in singles)
-                         for k in ("latency_s", "peak_m", "rms_m")}
-                print(f"{profile} singles {kind}: {passed}/{len(singles)} meet the targets; crashes "
-                      f"{sum(r['crashed'] for r in singles)}; worst isolation {worst['latency_s'] * 1e3:.0f} ms, "
-                      f"worst peak {worst['peak_m'] * 100:.2f} cm, worst RMS from +5 s {worst['rms_m'] * 100:.3f} cm")
-                for r in singles:
-                    if not r["pass"]:
-                        print(f"    {r}")
-                ok &= passed == len(singles)
+                ok &= summarise(f"{profile} singles {kind}", singles)
             if args.no_doubles:
                 continue
             doubles = []
@@ -117,15 +122,7 @@ def main(argv: list[str] | None = None) -> int:
                 row["pass"] = judge(row, TARGETS["double"])
                 doubles.append(row)
             rows += doubles
-            passed = sum(r["pass"] for r in doubles)
-            worst_rms = max(r["rms_m"] if r["rms_m"] is not None else float("inf") for r in doubles)
-            print(f"{profile} full-control doubles: {passed}/{len(doubles)} meet the targets; crashes "
-                  f"{sum(r['crashed'] for r in doubles)}; worst RMS from +5 s {worst_rms * 100:.3f} cm; worst "
-                  f"peak {max(r['peak_m'] for r in doubles) * 100:.2f} cm")
-            for r in doubles:
-                if not r["pass"]:
-                    print(f"    {r['set']}: {r}")
-            ok &= passed == len(doubles)
+            ok &= summarise(f"{profile} full-control doubles", doubles)
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
     return 0 if ok else 1

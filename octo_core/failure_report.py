@@ -26,10 +26,10 @@ from collections.abc import Sequence
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from octo_core.sim_link_messages import register_esc_status
+from octo_core.sim_link_messages import ESCS_PER_ESC_STATUS, register_esc_status
 
 MSG_ID_ESC_INFO = 290
-ESCS_PER_MESSAGE = 4  # ESC_INFO and ESC_STATUS carry four ESCs each, from `index`
+ESCS_PER_MESSAGE = ESCS_PER_ESC_STATUS  # ESC_INFO carries four ESCs from `index`, as ESC_STATUS does
 TEMPERATURE_NOT_SUPPLIED = 32767  # INT16_MAX
 
 # ESC_CONNECTION_TYPE: the simulated ESCs report telemetry on a bus, as serial ESCs do.

@@ -89,6 +89,23 @@ class MAVLink_esc_status_message(mavlink.MAVLink_message):
                           force_mavlink1=force_mavlink1)
 
 
+ESCS_PER_ESC_STATUS = 4
+
+
+def esc_status_messages(rotor_speeds: np.ndarray, time_usec: int) -> list[MAVLink_esc_status_message]:
+    """ESC_STATUS (291) messages for all rotors, four per message (index 0, 4, ...), speeds in rpm;
+    voltage and current are not modelled (0). The simulator's ESC telemetry and the autopilot's
+    report to the ground station are both these messages."""
+    rpm = rpm_from_rad_s(rotor_speeds)
+    zeros = [0.0] * ESCS_PER_ESC_STATUS
+    out = []
+    for index in range(0, len(rpm), ESCS_PER_ESC_STATUS):
+        chunk = rpm[index:index + ESCS_PER_ESC_STATUS]
+        chunk += [0] * (ESCS_PER_ESC_STATUS - len(chunk))
+        out.append(MAVLink_esc_status_message(index, time_usec, chunk, zeros, zeros))
+    return out
+
+
 def register_esc_status() -> None:
     """Make the common dialect's decoder know ESC_STATUS (idempotent; a no-op once pymavlink has it)."""
     mavlink.mavlink_map.setdefault(MSG_ID_ESC_STATUS, MAVLink_esc_status_message)

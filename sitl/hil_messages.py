@@ -15,7 +15,8 @@ Messages out (MAVLink common; the PX4 Simulator MAVLink API plus two extras):
 - HIL_SENSOR (107): accel, gyro, mag, baro, with `fields_updated` saying which are new.
 - HIL_GPS (113): 3D fix, degE7, mm AMSL, cm/s NED, HDOP/VDOP x100.
 - ESC_STATUS (291): rotor speeds in rpm, ceil(n/4) messages (index 0: rotors 1-4, index 4:
-  rotors 5-8); voltage and current are not modelled (0).
+  rotors 5-8); voltage and current are not modelled (0). Built by
+  octo_core.sim_link_messages.esc_status_messages, which the autopilot's GCS link shares.
 - EXTENDED_SYS_STATE (245): the plant's ground contact as `landed_state` (ON_GROUND /
   IN_AIR), sent when it changes; nothing in the HIL messages carries it.
 - STATUSTEXT (253): once, when the plant crashes (severity EMERGENCY, "SIM: crashed: ...",
@@ -36,8 +37,6 @@ from octo_core.geodesy import LocalTangentPlane
 from octo_core.sim_link_messages import (
     FLAG_LOCKSTEP,
     N_CONTROLS,
-    MAVLink_esc_status_message,
-    rpm_from_rad_s,
 )
 from octo_core.state import VehicleState
 from sitl.sensors import GpsReading, ImuReading, course_over_ground_cdeg
@@ -113,17 +112,6 @@ def hil_gps(reading: GpsReading, time_usec: int) -> mavlink.MAVLink_hil_gps_mess
         _int(reading.hdop * 100.0, 0, 65534), _int(reading.vdop * 100.0, 0, 65534), ground_speed,
         _i16(100.0 * v[0]), _i16(100.0 * v[1]), _i16(100.0 * v[2]),
         course_over_ground_cdeg(v), reading.satellites, 0, 0)
-
-
-def esc_status(rotor_speeds: np.ndarray, time_usec: int) -> list[MAVLink_esc_status_message]:
-    """ESC_STATUS (291) messages for all rotors, four per message (index 0, 4, ...)."""
-    rpm = rpm_from_rad_s(rotor_speeds)
-    out = []
-    for index in range(0, len(rpm), 4):
-        chunk = rpm[index:index + 4]
-        chunk += [0] * (4 - len(chunk))
-        out.append(MAVLink_esc_status_message(index, time_usec, chunk, [0.0] * 4, [0.0] * 4))
-    return out
 
 
 def crash_statustext(reason: str, t_s: float) -> mavlink.MAVLink_statustext_message:

@@ -30,6 +30,7 @@ from octo_core.sim_link_messages import (
     MSG_ID_HIL_SENSOR,
     MSG_ID_HIL_STATE_QUATERNION,
     MSG_ID_ODOMETRY,
+    esc_status_messages,
     seconds_from_time_usec,
 )
 from octo_core.state import VehicleState
@@ -296,7 +297,7 @@ class SimulatorSession:
             out.append(hil.crash_statustext(crash_reason_name(int(world[-1])), seconds_from_time_usec(t_us)))
             self._crash_told = True
         if self._due(MSG_ID_ESC_STATUS):
-            out += hil.esc_status(rotor_speeds, t_us)
+            out += esc_status_messages(rotor_speeds, t_us)
         if landed != self._last_landed or t_us - self._last_landed_usec >= LANDED_REFRESH_USEC:
             out.append(hil.extended_sys_state(landed))
             self._last_landed, self._last_landed_usec = landed, t_us

@@ -19,6 +19,7 @@ from octo_core.sim_link_messages import (
     MAVLink_esc_status_message,
     encode,
     esc_quantized,
+    esc_status_messages,
     new_codec,
     rad_s_from_rpm,
     rpm_from_rad_s,
@@ -70,7 +71,7 @@ def test_esc_status_matches_the_spec_definition():
 
 def test_state_round_trips_through_odometry_within_float32():
     s = flying_state()
-    msgs = wire(*hil.esc_status(s.rotor_speeds, 1_234_000), hil.extended_sys_state(False),
+    msgs = wire(*esc_status_messages(s.rotor_speeds, 1_234_000), hil.extended_sys_state(False),
                 hil.odometry(packed(s), 1_234_000))
     dec = StateDecoder(LTP, 8)
     samples = [x for x in (dec.handle(m) for m in msgs) if x is not None]
@@ -195,7 +196,7 @@ def test_decoder_time_order_duplicates_and_source_choice():
 def test_ground_contact_and_rotor_speeds_ride_along():
     dec = StateDecoder(LTP, 8)
     w = np.arange(8) * 50.0
-    for m in wire(*hil.esc_status(w, 0), hil.extended_sys_state(True)):
+    for m in wire(*esc_status_messages(w, 0), hil.extended_sys_state(True)):
         assert dec.handle(m) is None
     [m] = wire(hil.odometry(packed(VehicleState()), 0))
     st = dec.handle(m).state

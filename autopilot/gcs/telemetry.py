@@ -37,7 +37,7 @@ from octo_core.failure_report import (
 )
 from octo_core.geodesy import LocalTangentPlane
 from octo_core.loop_stats import LoopStats
-from octo_core.sim_link_messages import MSG_ID_ESC_STATUS, MAVLink_esc_status_message, rpm_from_rad_s
+from octo_core.sim_link_messages import MSG_ID_ESC_STATUS, esc_status_messages
 from octo_core.state import euler_from_quaternion
 
 ID_SYS_STATUS = mavlink.MAVLINK_MSG_ID_SYS_STATUS
@@ -222,15 +222,7 @@ class Telemetry:
         speeds = snap.state.rotor_speeds
         if len(speeds) != self.n:
             return None
-        rpm = rpm_from_rad_s(speeds)
-        us = int(round(snap.t * 1e6))
-        zeros = [0.0] * ESCS_PER_MESSAGE
-        out: list[mavlink.MAVLink_message] = []
-        for index in range(0, self.n, ESCS_PER_MESSAGE):
-            chunk = rpm[index:index + ESCS_PER_MESSAGE]
-            out.append(MAVLink_esc_status_message(index, us, chunk + [0] * (ESCS_PER_MESSAGE - len(chunk)),
-                                                  zeros, zeros))
-        return out
+        return list(esc_status_messages(speeds, int(round(snap.t * 1e6))))
 
     def sys_status(self) -> mavlink.MAVLink_sys_status_message:
         """Sensors present/enabled/health (the state source stands in for IMU, mag and GPS) and pre-arm."""
